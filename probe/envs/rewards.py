@@ -1,0 +1,164 @@
+"""Reward terms as named functions of batched readings.
+
+Each term maps a :class:`RewardInputs` to a (B,) array; a task sums ``scale * term`` over the
+terms its config names and reports every scaled term on its own. Rates: non-terminal terms are
+multiplied by the control step ``dt`` (legged_gym and the authors' convention), terminal bonuses
+are not.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["RewardInputs", "LOCOMOTION_TERMS", "NAVIGATION_TERMS", "TERMINAL_TERMS", "compute_rewards",
+           "NAVIGATION_SCALES", "LOCOMOTION_SCALES"]
+
+
+@dataclass
+class RewardInputs:
+    """Everything a reward term may read; arrays are (B, ...) in SI units."""
+
+    read: dict  # SceneLayout.read() output
+    command: np.ndarray  # (B, 3) vx, vy (body frame, m/s), yaw rate (rad/s)
+    action: np.ndarray  # (B, 12)
+    prev_action: np.ndarray  # (B, 12)
+    prev_joint_vel: np.ndarray  # (B, 12)
+    dt: float
+    goal_x: float = 3.4
+    reached_goal: np.ndarray | None = None  # (B,) bool
+    timed_out: np.ndarray | None = None  # (B,) bool
+    fell: np.ndarray | None = None  # (B,) bool
+    side_limit: float = 0.65
+    heading_limit: float = 0.35
+
+
+# ---------------------------------------------------------------------------------- locomotion
+def tracking_lin_vel(r: RewardInputs):
+    err = ((r.command[:, :2] - r.read["base_lin_vel"][:, :2]) ** 2).sum(-1)
+    return np.exp(-err / 0.25)
+
+
+def tracking_ang_vel(r: RewardInputs):
+    err = (r.command[:, 2] - r.read["base_ang_vel"][:, 2]) ** 2
+    return np.exp(-err / 0.25)
+
+
+def lin_vel_z(r: RewardInputs):
+    return r.read["base_lin_vel"][:, 2] ** 2
+
+
+def ang_vel_xy(r: RewardInputs):
+    return (r.read["base_ang_vel"][:, :2] ** 2).sum(-1)
+
+
+def orientation(r: RewardInputs):
+    return (r.read["gravity"][:, :2] ** 2).sum(-1)
+
+
+def torques(r: RewardInputs):
+    return (r.read["joint_torque"] ** 2).sum(-1)
+
+
+def joint_acc(r: RewardInputs):
+    return (((r.read["joint_vel"] - r.prev_joint_vel) / r.dt) ** 2).sum(-1)
+
+
+def action_rate(r: RewardInputs):
+    return ((r.action - r.prev_action) ** 2).sum(-1)
+
+
+def base_height(r: RewardInputs):
+    return (r.read["base_pos"][:, 2] - 0.27) ** 2
+
+
+def alive(r: RewardInputs):
+    return np.ones(r.command.shape[0])
+
+
+LOCOMOTION_TERMS: dict[str, Callable[[RewardInputs], np.ndarray]] = {
+    "tracking_lin_vel": tracking_lin_vel,
+    "tracking_ang_vel": tracking_ang_vel,
+    "lin_vel_z": lin_vel_z,
+    "ang_vel_xy": ang_vel_xy,
+    "orientation": orientation,
+    "torques": torques,
+    "joint_acc": joint_acc,
+    "action_rate": action_rate,
+    "base_height": base_height,
+    "alive": alive,
+}
+# legged_gym / Walk These Ways magnitudes, per second.
+LOCOMOTION_SCALES = {
+    "tracking_lin_vel": 1.0,
+    "tracking_ang_vel": 0.5,
+    "lin_vel_z": -2.0,
+    "ang_vel_xy": -0.05,
+    "orientation": -5.0,
+    "torques": -1e-4,
+    "joint_acc": -2.5e-7,
+    "action_rate": -0.01,
+    "base_height": -30.0,
+    "alive": 0.0,
+}
+
+
+# ---------------------------------------------------------------------------------- navigation
+def goal(r: RewardInputs):
+    return r.reached_goal.astype(float)
+
+
+def timeout(r: RewardInputs):
+    return r.timed_out.astype(float)
+
+
+def distance(r: RewardInputs):
+    """Distance (m) still to go along the corridor to the goal line."""
+    return np.maximum(r.goal_x - r.read["pose"][:, 0], 0.0)
+
+
+def time(r: RewardInputs):
+    return np.ones(r.command.shape[0])
+
+
+def side_limits(r: RewardInputs):
+    return (np.abs(r.read["pose"][:, 1]) > r.side_limit).astype(float)
+
+
+def heading(r: RewardInputs):
+    return (np.abs(r.read["pose"][:, 2]) > r.heading_limit).astype(float)
+
+
+NAVIGATION_TERMS: dict[str, Callable[[RewardInputs], np.ndarray]] = {
+    "goal": goal,
+    "timeout": timeout,
+    "distance": distance,
+    "time": time,
+    "side_limits": side_limits,
+    "heading": heading,
+}
+# The authors' scales (GUIDE §2); goal and timeout are terminal, the rest per second.
+NAVIGATION_SCALES = {"goal": 10.0, "timeout": -1.0, "distance": -0.03, "time": -0.01, "side_limits": -0.05,
+                     "heading": -0.05}
+TERMINAL_TERMS = frozenset({"goal", "timeout"})
+
+
+def compute_rewards(terms: dict, scales: dict, inputs: RewardInputs) -> tuple[np.ndarray, dict]:
+    """Sums the scaled terms; returns (total (B,), {name: scaled term (B,)}).
+
+    Terms with a zero scale are skipped; unknown names raise a ValueError.
+    """
+    total = np.zeros(inputs.command.shape[0])
+    parts = {}
+    for name, scale in scales.items():
+        if name not in terms:
+            raise ValueError(f"unknown reward term '{name}'; known: {sorted(terms)}")
+        if scale == 0:
+            continue
+        value = scale * terms[name](inputs)
+        if name not in TERMINAL_TERMS:
+            value = value * inputs.dt
+        parts[name] = value
+        total += value
+    return total, parts

@@ -1,0 +1,254 @@
+"""PROBE's TorchRL environment: B Go1 scenes in one ``EnvBase`` (batch_size [B]).
+
+Physics runs in :class:`~probe.envs.batched.BatchedScenes` (C threads, one call per control
+step); episodes, rewards and termination come from the composer task, labels from
+:class:`~probe.envs.labels.TouchTracker`. Per control step the env does a fixed amount of numpy
+work over the whole batch and no Python loop over scenes, except to sample new episodes or
+commands for the scenes that need one.
+
+Keys (all float32 unless noted; shapes after the batch dimension):
+
+========================  =====  ===========================================================
+``gravity``               (3,)   gravity direction in the trunk frame
+``joint_pos``             (12,)  q (rad), order FR, FL, RR, RL × (hip, thigh, calf)
+``joint_vel``             (12,)  q̇ (rad/s)
+``joint_torque``          (12,)  applied torque τ (Nm)
+``prev_action``           (12,)  the action of the previous step
+``command``               (3,)   (vx, vy, yaw rate) velocity command, body frame
+``clock``                 (4,)   sin 2π(φ + offset) of the trot clock per foot
+``base_lin_vel``          (3,)   trunk linear velocity, trunk frame (m/s)
+``base_ang_vel``          (3,)   trunk angular velocity, trunk frame (rad/s)
+``base_height``           (1,)   trunk height (m)
+``pose``                  (3,)   ρ = (x, y, yaw) in the corridor frame (m, rad)
+``planar_vel``            (3,)   (ẋ, ẏ, yaw rate), world frame
+``foot_contact``          (4,)   1 where a foot touches the floor
+``privileged``            (6,)   normalised randomised physics (teacher input)
+``obstacles/present``     (S,)   bool
+``obstacles/static``      (S,)   bool
+``obstacles/pose``        (S,3)  box (x, y, yaw)
+``obstacles/size``        (S,2)  box (w, l) (m)
+``obstacles/touched``     (S,)   bool, touch flag with memory (labels.py)
+``elapsed``               (1,)   episode time (s)
+``success``               (1,)   bool, goal reached (navigation)
+``physics_blowup``        (1,)   bool, the scene diverged this step and ends (truncated)
+``reward_terms/<name>``   (1,)   each scaled reward term
+action ``action``         (12,)  joint targets q* = q_default + scale · a (hip abduction ×0.5)
+========================  =====  ===========================================================
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from probe.envs.batched import BatchedScenes
+from probe.envs.go1 import DEFAULT_JOINT_POS
+from probe.envs.labels import TouchTracker
+from probe.envs.rewards import RewardInputs, compute_rewards
+from probe.envs.tasks import PRIVILEGED_DIM, Locomotion, Navigation, ProbeTask, fell
+from probe.seeding import derive_seeds
+
+__all__ = ["ProbeEnv", "TROT_OFFSETS"]
+
+# Trot: diagonal pairs FR+RL and FL+RR half a cycle apart.
+TROT_OFFSETS = np.array([0.0, 0.5, 0.5, 0.0])
+
+
+class ProbeEnv(EnvBase):
+    """Batched Go1 env for a :class:`Locomotion` or :class:`Navigation` task.
+
+    Args:
+        task: the composer task (its scene, episodes and rewards are used as they are).
+        num_envs: B, scenes stepped together.
+        seed: root seed; scene b's episodes come from ``derive_seeds(seed, B)[b]``.
+        nthread: C threads of the physics.
+        action_scale: rad per unit action (the authors' 0.25); hip abduction gets half of it.
+        gait_frequency: trot clock (Hz).
+        device: torch device of the outputs.
+
+    >>> from probe.envs import make_env
+    >>> env = make_env("navigation", num_envs=2, difficulty="hard", seed=0)
+    >>> td = env.rollout(3)
+    >>> td["next", "obstacles", "pose"].shape
+    torch.Size([2, 3, 3, 3])
+    """
+
+    _hip = np.tile([0.5, 1.0, 1.0], 4)
+
+    def __init__(self, task: ProbeTask, num_envs: int = 16, seed: int = 0, nthread: int = 2,
+                 action_scale: float = 0.25, gait_frequency: float = 3.0, device="cpu"):
+        super().__init__(device=device, batch_size=[num_envs])
+        self.task = task
+        self.num_envs = num_envs
+        self.sim = BatchedScenes(task, num_envs, nthread=nthread)
+        self.dt = self.sim.dt
+        self.action_scale = action_scale
+        self.gait_frequency = gait_frequency
+        self.n_slots = self.sim.layout.n_slots
+        b, s = num_envs, self.n_slots
+        self._scale = self._hip * action_scale
+        self.tracker = TouchTracker(b, s, self.dt, task.labels)
+        self.elapsed = np.zeros(b)
+        self.phase = np.zeros(b)
+        self.command = np.zeros((b, 3))
+        self.action = np.zeros((b, 12))
+        self.prev_action = np.zeros((b, 12))
+        self.prev_joint_vel = np.zeros((b, 12))
+        self.prev_box_xy = np.zeros((b, s, 2))
+        self.blowup_count = 0
+        self._is_loco = isinstance(task, Locomotion)
+        self._make_specs()
+        self._set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self):
+        b, s = self.num_envs, self.n_slots
+        f = torch.float32
+        u = lambda *shape: Unbounded(shape=(b, *shape), dtype=f)  # noqa: E731
+        flag = lambda *shape: Categorical(2, shape=(b, *shape), dtype=torch.bool)  # noqa: E731
+        terms = self.task.reward_scales
+        self._term_names = [k for k, v in terms.items() if v != 0]
+        obs = {
+            "gravity": u(3), "joint_pos": u(12), "joint_vel": u(12), "joint_torque": u(12),
+            "prev_action": u(12), "command": u(3), "clock": u(4), "base_lin_vel": u(3), "base_ang_vel": u(3),
+            "base_height": u(1), "pose": u(3), "planar_vel": u(3), "foot_contact": u(4),
+            "privileged": u(PRIVILEGED_DIM), "elapsed": u(1), "success": flag(1), "physics_blowup": flag(1),
+            "obstacles": Composite(present=flag(s), static=flag(s), pose=u(s, 3), size=u(s, 2), touched=flag(s),
+                                   shape=(b,)),
+            "reward_terms": Composite({k: u(1) for k, v in terms.items() if v != 0}, shape=(b,)),
+        }
+        self.observation_spec = Composite(obs, shape=(b,))
+        self.action_spec = Bounded(low=-10.0, high=10.0, shape=(b, 12), dtype=f)
+        self.reward_spec = u(1)
+        self.done_spec = Composite(done=flag(1), terminated=flag(1), truncated=flag(1), shape=(b,))
+        if not self._is_loco:
+            # π_nav's command enters through the input TensorDict (see probe.policies.hierarchy).
+            self.state_spec = Composite(command=Bounded(-0.4, 0.4, shape=(b, 3), dtype=f), shape=(b,))
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None):
+        seed = 0 if seed is None else int(seed)
+        self.seed = seed
+        self.random_states = [np.random.RandomState(int(x)) for x in derive_seeds(seed, self.num_envs, stream=0)]
+        self.rng = np.random.default_rng(int(derive_seeds(seed, 1, stream=1)[0]))
+        return seed
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(self.num_envs).cpu().numpy()
+        else:
+            mask = np.ones(self.num_envs, bool)
+        idx = np.flatnonzero(mask)
+        self.sim.reset(idx, self.random_states)
+        self.tracker.reset(mask)
+        self.elapsed[mask] = 0.0
+        self.phase[mask] = 0.0
+        self.action[mask] = 0.0
+        self.prev_action[mask] = 0.0
+        self.prev_joint_vel[mask] = 0.0
+        self.command[mask] = 0.0
+        if self._is_loco:
+            for i in idx:
+                self.command[i] = self.task.sample_command(self.random_states[i])
+        read = self.sim.read()
+        if self.n_slots:
+            self.prev_box_xy[mask] = read["box_pose"][mask, :, :2]
+        zeros = np.zeros(self.num_envs, bool)
+        out = self._observation(read, np.zeros_like(self.tracker.ever), zeros, zeros)
+        out.set("reward_terms", self._terms_td({k: np.zeros(self.num_envs) for k in self._term_names}))
+        out.update(self._done(zeros, zeros))
+        return out
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict["action"].detach().cpu().numpy().astype(np.float64)
+        if not self._is_loco and "command" in tensordict.keys():
+            self.command = np.clip(tensordict["command"].detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
+        self.prev_action, self.action = self.action, action
+        self.prev_joint_vel = self.sim.qvel[:, self.sim.layout.joint_qvel].copy()
+        ctrl = DEFAULT_JOINT_POS + self._scale * action
+        blown = self.sim.step(ctrl)
+        if blown.any():
+            self.blowup_count += int(blown.sum())
+        self.elapsed += self.dt
+        self.phase = (self.phase + self.gait_frequency * self.dt) % 1.0
+        self._push()
+        read = self.sim.read()
+        if self.n_slots:
+            xy = read["box_pose"][..., :2]
+            touched = self.tracker.update(read["robot_box_force"], read["box_box_force"], xy, self.prev_box_xy,
+                                          self.sim.start_box_xy, self.sim.present, self.sim.static)
+            self.prev_box_xy = xy
+        else:
+            touched = np.zeros((self.num_envs, 0), bool)
+        reached, timed_out, fallen = self._status(read)
+        inputs = RewardInputs(read=read, command=self.command, action=self.action, prev_action=self.prev_action,
+                              prev_joint_vel=self.prev_joint_vel, dt=self.dt,
+                              goal_x=getattr(self.task, "goal_x", 3.4), reached_goal=reached, timed_out=timed_out,
+                              fell=fallen)
+        reward, terms = compute_rewards(self.task.reward_terms, self.task.reward_scales, inputs)
+        if self._is_loco:
+            self._resample_commands()
+        out = self._observation(read, touched, reached, blown)
+        out.set("reward", torch.from_numpy(reward.astype(np.float32)).unsqueeze(-1))
+        out.set("reward_terms", self._terms_td(terms))
+        out.update(self._done(reached | fallen, timed_out | blown))
+        return out
+
+    def _status(self, read):
+        fallen = fell(read)
+        if isinstance(self.task, Navigation):
+            reached = read["pose"][:, 0] > self.task.goal_x
+            timed_out = ~reached & (self.elapsed >= self.task.time_limit - 1e-9)
+        else:
+            reached = np.zeros(self.num_envs, bool)
+            timed_out = self.elapsed >= self.task.time_limit - 1e-9
+        return reached, timed_out & ~fallen, fallen
+
+    def _push(self):
+        dr = self.task.dr
+        if not dr.enabled or dr.push_interval_s <= 0:
+            return
+        hit = self.rng.random(self.num_envs) < self.dt / dr.push_interval_s
+        if hit.any():
+            n = int(hit.sum())
+            angle = self.rng.uniform(0, 2 * np.pi, n)
+            speed = self.rng.uniform(0, dr.push_velocity, n)
+            self.sim.add_base_velocity(hit, np.stack([np.cos(angle), np.sin(angle)], -1) * speed[:, None])
+
+    def _resample_commands(self):
+        period = max(1, int(round(self.task.commands.resample_s / self.dt)))
+        steps = np.rint(self.elapsed / self.dt).astype(np.int64)
+        for i in np.flatnonzero(steps % period == 0):
+            self.command[i] = self.task.sample_command(self.random_states[i])
+
+    # ------------------------------------------------------------------ output
+    def _observation(self, read, touched, success, blown) -> TensorDict:
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+        tb = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=bool))  # noqa: E731
+        clock = np.sin(2 * np.pi * (self.phase[:, None] + TROT_OFFSETS))
+        b = self.batch_size
+        obstacles = TensorDict({
+            "present": tb(self.sim.present), "static": tb(self.sim.static), "pose": t(read["box_pose"]),
+            "size": t(self.sim.box_size), "touched": tb(touched),
+        }, batch_size=b)
+        return TensorDict({
+            "gravity": t(read["gravity"]), "joint_pos": t(read["joint_pos"]), "joint_vel": t(read["joint_vel"]),
+            "joint_torque": t(read["joint_torque"]), "prev_action": t(self.action), "command": t(self.command),
+            "clock": t(clock), "base_lin_vel": t(read["base_lin_vel"]), "base_ang_vel": t(read["base_ang_vel"]),
+            "base_height": t(read["base_pos"][:, 2:3]), "pose": t(read["pose"]), "planar_vel": t(read["planar_vel"]),
+            "foot_contact": t(read["foot_contact"]), "privileged": t(self.sim.privileged),
+            "elapsed": t(self.elapsed[:, None]), "success": tb(success[:, None]), "physics_blowup": tb(blown[:, None]),
+            "obstacles": obstacles,
+        }, batch_size=b)
+
+    def _terms_td(self, terms: dict) -> TensorDict:
+        return TensorDict({k: torch.from_numpy(v.astype(np.float32)).unsqueeze(-1) for k, v in terms.items()},
+                          batch_size=self.batch_size)
+
+    def _done(self, terminated, truncated) -> dict:
+        tb = lambda a: torch.from_numpy(np.ascontiguousarray(a[:, None], dtype=bool))  # noqa: E731
+        return {"done": tb(terminated | truncated), "terminated": tb(terminated), "truncated": tb(truncated)}
