@@ -51,6 +51,7 @@ class FlatGround(composer.Arena):
         self._floor = self._mjcf_root.worldbody.add(
             "geom", name="floor", type="plane", size=[size, size, 0.1], material="grid",
             contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY, friction=[1.0, 0.005, 0.0001],
+            priority=1,  # foot-floor contacts use the floor's (randomised) friction; boxes outrank it
         )
         self._mjcf_root.worldbody.add("light", name="sun", pos=[0, 0, 4], dir=[0, 0, -1], directional=True)
 

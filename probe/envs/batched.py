@@ -56,6 +56,9 @@ class BatchedScenes:
         self._out_sensor = np.zeros((num_envs, self.substeps, m.nsensordata))
         self._ctrl = np.zeros((num_envs, self.substeps, m.nu))
         self._scratch = mujoco.MjData(self.nominal)
+        lay = self.layout
+        pairs = lay.box_box_force[lay.box_box_force[..., 0] >= 0].reshape(-1, 3)
+        self._force_idx = np.unique(np.concatenate([lay.robot_box_force.reshape(-1, 3), pairs]), axis=0)
         self.episodes: list[Episode | None] = [None] * num_envs
         s = self.layout.n_slots
         # Per-scene ground truth that the state does not carry (static boxes, sizes, flags).
@@ -81,23 +84,33 @@ class BatchedScenes:
         ``random_states[b]`` is scene b's ``numpy.random.RandomState``: a scene's episodes depend
         on its own stream only.
         """
-        d = self._scratch
         for b in np.asarray(index, dtype=np.int64):
-            ep = self.task.sample_episode(random_states[b])
-            self.task.write_episode(self.models[b], self.nominal, d.qpos, d.qvel, ep, self.layout)
-            d.time = 0.0
-            d.act[:] = 0.0
-            d.ctrl[:] = 0.0
-            mujoco.mj_forward(self.models[b], d)
-            mujoco.mj_getState(self.models[b], d, self.state[b], _STATE)
-            self.sensordata[b] = d.sensordata
-            self.episodes[b] = ep
-            sc = ep.scene
-            self.present[b] = sc.present
-            self.box_size[b] = np.stack([sc.w, sc.l], -1)
-            self.static_pose[b] = np.stack([sc.x, sc.y, sc.yaw], -1)
-            self.start_box_xy[b] = np.stack([sc.x, sc.y], -1)
-            self.privileged[b] = ep.privileged
+            self.set_episode(int(b), self.task.sample_episode(random_states[b]))
+
+    def set_episode(self, b: int, episode: Episode) -> None:
+        """Starts scene ``b`` on a given episode (a sampled one, or a hand-made scene in tests)."""
+        d = self._scratch
+        self.task.write_episode(self.models[b], self.nominal, d.qpos, d.qvel, episode, self.layout)
+        d.time = 0.0
+        d.act[:] = 0.0
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(self.models[b], d)
+        mujoco.mj_getState(self.models[b], d, self.state[b], _STATE)
+        self.sensordata[b] = d.sensordata
+        self.episodes[b] = episode
+        sc = episode.scene
+        self.present[b] = sc.present
+        self.box_size[b] = np.stack([sc.w, sc.l], -1)
+        self.static_pose[b] = np.stack([sc.x, sc.y, sc.yaw], -1)
+        self.start_box_xy[b] = np.stack([sc.x, sc.y], -1)
+        self.privileged[b] = episode.privileged
+
+    def set_box_velocity(self, b: int, slot: int, velocity) -> None:
+        """Sets the planar velocity (m/s) of movable box ``slot`` in scene ``b`` (scripted pushes)."""
+        cols = self._qvel.start + self.layout.box_qvel[slot, :2]
+        if cols.min() < self._qvel.start:
+            raise ValueError(f"obstacle slot {slot} is static; only movable boxes have a velocity")
+        self.state[b, cols] = velocity
 
     # ------------------------------------------------------------------ step
     def step(self, ctrl: np.ndarray) -> np.ndarray:
@@ -116,26 +129,32 @@ class BatchedScenes:
         expected = t0 + self.dt
         ok = np.isfinite(new).all(axis=1) & (np.abs(new[:, 0] - expected) < 0.5 * self.nominal.opt.timestep)
         ok &= np.abs(new[:, self._qvel]).max(axis=1) < 1e3
-        self.state[ok] = new[ok]
-        # Contact forces: the substep with the largest planar force per sensor, so short pushes
-        # between control steps are not missed.
-        self.sensordata[ok] = self._out_sensor[ok, -1]
-        self._max_forces(ok)
+        if ok.all():
+            self.state[:] = new
+            self.sensordata[:] = self._out_sensor[:, -1]
+            self._max_forces(slice(None))
+        else:
+            self.state[ok] = new[ok]
+            self.sensordata[ok] = self._out_sensor[ok, -1]
+            self._max_forces(ok)
         return ~ok
 
-    def _max_forces(self, ok):
-        lay = self.layout
-        idx = np.concatenate([lay.robot_box_force.reshape(-1, 3), lay.box_box_force[lay.box_box_force[..., 0] >= 0]
-                              .reshape(-1, 3)]) if lay.n_slots else np.zeros((0, 3), int)
+    def _max_forces(self, rows):
+        """Keeps, per force sensor, the substep with the largest planar force, so that short pushes
+        between control steps are not missed."""
+        idx = self._force_idx
         if idx.shape[0] == 0:
             return
-        f = self._out_sensor[ok][:, :, idx]  # (b, substeps, n, 3)
-        planar = np.linalg.norm(f[..., :2], axis=-1)  # (b, substeps, n)
+        f = self._out_sensor[rows][:, :, idx]  # (b, substeps, n, 3)
+        planar = f[..., 0] ** 2 + f[..., 1] ** 2  # (b, substeps, n)
         best = planar.argmax(axis=1)  # (b, n)
         chosen = np.take_along_axis(f, best[:, None, :, None], axis=1)[:, 0]  # (b, n, 3)
-        sd = self.sensordata[ok]
-        sd[:, idx] = chosen
-        self.sensordata[ok] = sd
+        if isinstance(rows, slice):
+            self.sensordata[:, idx] = chosen
+        else:
+            sd = self.sensordata[rows]
+            sd[:, idx] = chosen
+            self.sensordata[rows] = sd
 
     # ------------------------------------------------------------------ views
     @property

@@ -51,7 +51,10 @@ STAND_HEIGHT = 0.27
 class PDGains:
     """PD gains of the joint position controller: tau = kp (q* - q) - kd q̇, clipped to the limits."""
 
-    kp: float = 20.0  # Nm/rad (Walk These Ways / the authors' Go1)
+    # MuJoCo Playground's Go1 gains (GUIDE §3). The authors' Kp 20 lets this model's trunk sag to
+    # 0.18 m in the home pose (0.36 rad at the knee under the robot's weight) and an open-loop trot
+    # barely moves it; Kp 35 stands at 0.21 m and trots.
+    kp: float = 35.0  # Nm/rad
     kd: float = 0.5  # Nm s/rad
 
     def __post_init__(self):

@@ -64,10 +64,10 @@ class TouchTracker:
             present, static: (B, S) bool.
         """
         c = self.config
-        direct = np.linalg.norm(robot_box_force[..., :2], axis=-1) > c.force_threshold
-        pair = np.linalg.norm(box_box_force[..., :2], axis=-1) > c.force_threshold  # (B, S, S)
-        indirect = pair.any(axis=-1)
-        moved = np.linalg.norm(box_xy - prev_box_xy, axis=-1) > c.speed_threshold * self.dt
+        f2 = c.force_threshold ** 2
+        direct = (robot_box_force[..., :2] ** 2).sum(-1) > f2
+        indirect = ((box_box_force[..., :2] ** 2).sum(-1) > f2).any(axis=-1)  # (B, S)
+        moved = ((box_xy - prev_box_xy) ** 2).sum(-1) > (c.speed_threshold * self.dt) ** 2
         raw = direct | indirect | moved
         if c.displaced_threshold is not None:
             raw |= ~static & (np.linalg.norm(box_xy - start_box_xy, axis=-1) > c.displaced_threshold)

@@ -37,8 +37,15 @@ def rotate_world_to_body(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotates world vectors v (..., 3) into the frame of quaternions q (..., 4): R(q)^T v."""
     w = q[..., :1]
     u = -q[..., 1:]  # conjugate
-    t = 2 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2 * _cross(u, v)
+    return v + w * t + _cross(u, t)
+
+
+def _cross(a, b):
+    # np.cross's axis handling costs more than the arithmetic for small batches.
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def projected_gravity(q: np.ndarray) -> np.ndarray:

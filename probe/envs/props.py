@@ -26,6 +26,8 @@ class Box(composer.Entity):
         self._geom = self._body.add(
             "geom", name="geom", type="box", size=[0.2, 0.2, 0.2], mass=1.0, rgba=_COLOURS[self._static],
             contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY, friction=[0.8, 0.005, 0.0001], condim=3,
+            # Highest priority: every contact of the box (floor, robot) uses the box's own friction.
+            priority=2,
         )
 
     @property

@@ -113,6 +113,9 @@ class ProbeTask(composer.Task):
         goal_x = arena.config.goal_x if isinstance(arena, Corridor) else 3.4
         self.scene_config = scene_config or SceneConfig(half_width=half, goal_x=goal_x)
         self._add_sensors()
+        obs = self._walker.observables
+        for o in obs.proprioception + [obs.base_pose_se2, obs.base_velocity_se2, obs.foot_contacts]:
+            o.enabled = True
         self.set_timesteps(control_timestep=control_timestep, physics_timestep=arena.mjcf_model.option.timestep)
         self._layout = None
         self._episode = None

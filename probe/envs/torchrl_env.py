@@ -15,7 +15,7 @@ Keys (all float32 unless noted; shapes after the batch dimension):
 ``joint_torque``          (12,)  applied torque τ (Nm)
 ``prev_action``           (12,)  the action of the previous step
 ``command``               (3,)   (vx, vy, yaw rate) velocity command, body frame
-``clock``                 (4,)   sin 2π(φ + offset) of the trot clock per foot
+``clock``                 (8,)   sin, cos of 2π(φ + offset) of the trot clock per foot
 ``base_lin_vel``          (3,)   trunk linear velocity, trunk frame (m/s)
 ``base_ang_vel``          (3,)   trunk angular velocity, trunk frame (rad/s)
 ``base_height``           (1,)   trunk height (m)
@@ -112,7 +112,7 @@ class ProbeEnv(EnvBase):
         self._term_names = [k for k, v in terms.items() if v != 0]
         obs = {
             "gravity": u(3), "joint_pos": u(12), "joint_vel": u(12), "joint_torque": u(12),
-            "prev_action": u(12), "command": u(3), "clock": u(4), "base_lin_vel": u(3), "base_ang_vel": u(3),
+            "prev_action": u(12), "command": u(3), "clock": u(8), "base_lin_vel": u(3), "base_ang_vel": u(3),
             "base_height": u(1), "pose": u(3), "planar_vel": u(3), "foot_contact": u(4),
             "privileged": u(PRIVILEGED_DIM), "elapsed": u(1), "success": flag(1), "physics_blowup": flag(1),
             "obstacles": Composite(present=flag(s), static=flag(s), pose=u(s, 3), size=u(s, 2), touched=flag(s),
@@ -136,13 +136,15 @@ class ProbeEnv(EnvBase):
         return seed
 
     # ------------------------------------------------------------------ reset
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict["_reset"].reshape(self.num_envs).cpu().numpy()
-        else:
-            mask = np.ones(self.num_envs, bool)
-        idx = np.flatnonzero(mask)
-        self.sim.reset(idx, self.random_states)
+    def set_episode(self, b: int, episode) -> None:
+        """Restarts scene ``b`` on a given :class:`~probe.envs.tasks.Episode` (hand-made scenes,
+        replays); the next ``step`` continues from it."""
+        mask = np.zeros(self.num_envs, bool)
+        mask[b] = True
+        self.sim.set_episode(b, episode)
+        self._reset_bookkeeping(mask)
+
+    def _reset_bookkeeping(self, mask):
         self.tracker.reset(mask)
         self.elapsed[mask] = 0.0
         self.phase[mask] = 0.0
@@ -151,11 +153,20 @@ class ProbeEnv(EnvBase):
         self.prev_joint_vel[mask] = 0.0
         self.command[mask] = 0.0
         if self._is_loco:
-            for i in idx:
+            for i in np.flatnonzero(mask):
                 self.command[i] = self.task.sample_command(self.random_states[i])
-        read = self.sim.read()
         if self.n_slots:
-            self.prev_box_xy[mask] = read["box_pose"][mask, :, :2]
+            self.prev_box_xy[mask] = self.sim.read()["box_pose"][mask, :, :2]
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(self.num_envs).cpu().numpy()
+        else:
+            mask = np.ones(self.num_envs, bool)
+        idx = np.flatnonzero(mask)
+        self.sim.reset(idx, self.random_states)
+        self._reset_bookkeeping(mask)
+        read = self.sim.read()
         zeros = np.zeros(self.num_envs, bool)
         out = self._observation(read, np.zeros_like(self.tracker.ever), zeros, zeros)
         out.set("reward_terms", self._terms_td({k: np.zeros(self.num_envs) for k in self._term_names}))
@@ -229,7 +240,8 @@ class ProbeEnv(EnvBase):
     def _observation(self, read, touched, success, blown) -> TensorDict:
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         tb = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=bool))  # noqa: E731
-        clock = np.sin(2 * np.pi * (self.phase[:, None] + TROT_OFFSETS))
+        angle = 2 * np.pi * (self.phase[:, None] + TROT_OFFSETS)
+        clock = np.concatenate([np.sin(angle), np.cos(angle)], -1)
         b = self.batch_size
         obstacles = TensorDict({
             "present": tb(self.sim.present), "static": tb(self.sim.static), "pose": t(read["box_pose"]),

@@ -38,7 +38,7 @@
         <geom type="capsule" size="0.012" fromto="0 0 -0.02 0 0 -0.19"/>
       </default>
       <default class="foot">
-        <geom type="sphere" size="0.02" pos="0 0 -0.213" priority="1" condim="3" friction="0.8 0.02 0.01"/>
+        <geom type="sphere" size="0.02" pos="0 0 -0.213" condim="3" friction="0.8 0.02 0.01"/>
       </default>
       <default class="hip_link">
         <geom type="cylinder" size="0.045 0.02" quat="1 1 0 0"/>

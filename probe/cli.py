@@ -1,0 +1,301 @@
+"""The ``probe`` command line.
+
+Each subcommand is a pair of functions: ``add_<name>(subparsers)`` declares its arguments
+and ``cmd_<name>(args) -> int`` runs it. To add one, write both and append ``add_<name>`` to
+``SUBCOMMANDS``. A subcommand that takes ``key.sub=value`` overrides sets
+``accepts_overrides=True`` and finds them in ``args.overrides``.
+
+User mistakes (unknown recipe or config, bad config, missing file) end in one line
+``probe: error: ...`` on stderr and exit status 2; recipes raise :class:`ConfigError` for
+their own user-facing checks and get the same treatment. Anything else is a bug and keeps
+its traceback.
+
+Importing this module must stay cheap: recipe modules (torch, MuJoCo) load only when a
+command needs one.
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import re
+import shlex
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+from probe.config import (
+    ConfigError,
+    ConfigFileNotFoundError,
+    launch_recipe,
+    load_config,
+    save_config,
+)
+from recipes import _registry as registry
+
+__all__ = ["main", "build_parser", "SUBCOMMANDS"]
+
+PROG = "probe"
+EXIT_USAGE = 2  # argparse's own status for usage errors; ours match it
+
+
+def _error(msg: str) -> None:
+    # Keep it one line even if a recipe put newlines in its message.
+    print(f"{PROG}: error: {' '.join(str(msg).splitlines())}", file=sys.stderr)
+
+
+def _is_path_like(spec: str) -> bool:
+    return "/" in spec or "\\" in spec or spec.endswith((".yaml", ".yml"))
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _unknown_config(spec: str, choices: Sequence[str], scope: str) -> ConfigError:
+    close = difflib.get_close_matches(spec, list(choices), n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    return ConfigError(
+        f"unknown config '{spec}'{scope}{hint}; `probe ls` lists shipped configs, "
+        "or pass a path to a .yaml file"
+    )
+
+
+def _config_for_recipe(recipe: registry.Recipe, spec: str) -> Path:
+    """Resolves ``--config`` for ``probe run``: a shipped name of ``recipe`` or a file path."""
+    if not _is_path_like(spec):
+        if spec in recipe.configs:
+            return recipe.config_path(spec)
+        other = registry.find_config(spec)
+        if other is not None:
+            raise ConfigError(
+                f"config '{spec}' belongs to recipe '{other[0].name}', not '{recipe.name}'"
+            )
+        if not Path(spec).is_file():
+            raise _unknown_config(spec, recipe.configs, f" for recipe '{recipe.name}'")
+    return Path(spec)
+
+
+def _config_any(spec: str, recipe_name: str | None) -> tuple[registry.Recipe, Path]:
+    """Resolves a config name or path to (recipe, path) for ``probe validate``.
+
+    A shipped name knows its recipe from the registry; a file names it on line 1
+    (``# probe run RECIPE ...``); an explicit ``--recipe`` wins over both.
+    """
+    found = None if _is_path_like(spec) else registry.find_config(spec)
+    if found is not None:
+        recipe, path = found
+        if recipe_name is None:
+            stated = launch_recipe(path)
+            if stated is not None and stated != recipe.name:
+                raise ConfigError(
+                    f"{_shown(path)}: line 1 launches recipe '{stated}' but the registry "
+                    f"lists this config under '{recipe.name}'"
+                )
+            return recipe, path
+        return registry.get_recipe(recipe_name), path
+    path = Path(spec)
+    if not path.is_file():
+        if _is_path_like(spec):
+            raise ConfigFileNotFoundError(f"config file not found: {spec}")
+        raise _unknown_config(spec, [c for _, c in registry.all_configs()], "")
+    name = recipe_name or launch_recipe(path)
+    if name is None:
+        raise ConfigError(
+            f"{_shown(path)}: cannot tell which recipe this config is for; start it with "
+            "'# probe run RECIPE --config ...' or pass --recipe RECIPE"
+        )
+    return registry.get_recipe(name), path
+
+
+# ----------------------------------------------------------------------------- ls
+
+
+def add_ls(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ls", help="list recipes and their shipped configs")
+    p.set_defaults(handler=cmd_ls)
+
+
+def cmd_ls(args: argparse.Namespace) -> int:
+    rows = [("RECIPE", "CONFIG", "DESCRIPTION")]
+    for r in registry.all_recipes().values():
+        configs = r.configs or ("-",)
+        for i, c in enumerate(configs):
+            # Name and description once per recipe, like a grouped table.
+            rows.append((r.name if i == 0 else "", c, r.summary if i == 0 else ""))
+    if len(rows) == 1:
+        print("no recipes registered (see recipes/_registry.py)")
+        return 0
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    for a, b, c in rows:
+        print(f"{a:<{w0}}  {b:<{w1}}  {c}".rstrip())
+    return 0
+
+
+# ----------------------------------------------------------------------------- run
+
+
+def add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a recipe",
+        usage=f"{PROG} run RECIPE [--config NAME_OR_PATH] [key.sub=value ...]",
+        description="Load the config (or the recipe's defaults), apply key.sub=value overrides, "
+        "create output_dir, save the resolved config there as config.yaml, then run the recipe.",
+    )
+    p.add_argument("recipe", metavar="RECIPE", help="recipe name (see `probe ls`)")
+    p.add_argument(
+        "--config", metavar="NAME_OR_PATH", help="shipped config name or a path to a YAML file"
+    )
+    p.set_defaults(handler=cmd_run, accepts_overrides=True)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    recipe = registry.get_recipe(args.recipe)
+    path = _config_for_recipe(recipe, args.config) if args.config else None
+    module = recipe.load()
+    cfg = load_config(
+        module.Config, path, args.overrides, defaults_name=f"recipe '{recipe.name}' defaults"
+    )
+    out = Path(cfg.output_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"cannot create output_dir '{out}': {e.strerror or e}") from None
+    saved = out / "config.yaml"
+    invoked = [PROG, "run", recipe.name]
+    if args.config:
+        invoked += ["--config", args.config]
+    invoked += list(args.overrides)
+    header = (
+        f"probe run {recipe.name} --config {shlex.quote(str(saved))}\n"
+        f"resolved config, written by: {shlex.join(invoked)}"
+    )
+    save_config(cfg, saved, header=header)
+    print(f"{PROG}: running recipe '{recipe.name}'; resolved config: {saved}", file=sys.stderr)
+    module.main(cfg)
+    return 0
+
+
+# ----------------------------------------------------------------------------- validate
+
+
+def add_validate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "validate",
+        help="check a config against its recipe",
+        usage=f"{PROG} validate CONFIG [--recipe RECIPE] [key.sub=value ...]",
+        description="Check a shipped config (by name) or a YAML file against its recipe's Config. "
+        "A file's recipe is read from its first line, '# probe run RECIPE ...', "
+        "unless --recipe is given.",
+    )
+    p.add_argument("config", metavar="CONFIG", help="shipped config name or path to a YAML file")
+    p.add_argument("--recipe", metavar="RECIPE", help="validate against this recipe")
+    p.set_defaults(handler=cmd_validate, accepts_overrides=True)
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    recipe, path = _config_any(args.config, args.recipe)
+    module = recipe.load()
+    load_config(module.Config, path, args.overrides)
+    print(f"{_shown(path)}: valid config for recipe '{recipe.name}'")
+    return 0
+
+
+# ----------------------------------------------------------------------------- cp
+
+_CONFIG_ARG_RX = re.compile(r"(--config\s+)\S+")
+
+
+def add_cp(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "cp",
+        help="copy a shipped config to edit it",
+        description="Copy a shipped config to DEST (a file, or a directory to copy into). "
+        "The launch command on line 1 is updated to point at the copy.",
+    )
+    p.add_argument("config", metavar="CONFIG", help="shipped config name (see `probe ls`)")
+    p.add_argument("dest", metavar="DEST", help="destination file or directory")
+    p.add_argument("-f", "--force", action="store_true", help="overwrite DEST if it exists")
+    p.set_defaults(handler=cmd_cp)
+
+
+def cmd_cp(args: argparse.Namespace) -> int:
+    found = registry.find_config(args.config)
+    if found is None:
+        raise _unknown_config(args.config, [c for _, c in registry.all_configs()], "")
+    _, src = found
+    if not src.is_file():
+        raise ConfigFileNotFoundError(f"shipped config '{args.config}' is missing: {_shown(src)}")
+    dest = Path(args.dest)
+    if dest.is_dir():
+        dest = dest / src.name
+    if dest.exists() and not args.force:
+        raise ConfigError(f"'{dest}' already exists (use --force to overwrite)")
+    if not dest.parent.is_dir():
+        raise ConfigFileNotFoundError(f"directory '{dest.parent}' does not exist")
+    first, sep, rest = src.read_text(encoding="utf-8").partition("\n")
+    if launch_recipe(src) is not None:
+        # The copy is launched with --config pointing at itself, so say that on line 1.
+        first = _CONFIG_ARG_RX.sub(lambda m: m.group(1) + shlex.quote(str(dest)), first, count=1)
+    try:
+        dest.write_text(first + sep + rest, encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"cannot write '{dest}': {e.strerror or e}") from None
+    print(f"copied {args.config} -> {dest}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- entry point
+
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    add_ls,
+    add_run,
+    add_validate,
+    add_cp,
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="PROBE: run recipes and manage their configs.",
+        epilog="`probe COMMAND -h` shows a command's options.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in SUBCOMMANDS:
+        add(sub)
+    # Remember each subparser so a stray argument is reported with that command's usage.
+    for name, p in sub.choices.items():
+        p.set_defaults(_parser=p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the CLI on ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    # parse_known_args, not a nargs="*" positional: it lets overrides sit before or after
+    # --config, which argparse's positional matching cannot.
+    args, extras = parser.parse_known_args(argv)
+    overrides = [a for a in extras if "=" in a and not a.startswith("-")]
+    stray = [a for a in extras if a not in overrides]
+    if overrides and not getattr(args, "accepts_overrides", False):
+        stray = extras
+    if stray:
+        args._parser.error(f"unrecognized arguments: {' '.join(stray)}")  # exits 2
+    args.overrides = overrides
+    try:
+        return int(args.handler(args) or 0)
+    except ConfigError as e:
+        _error(str(e))
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""The env section of recipe configs and the one function that builds an env from it."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from probe.envs.arena import CorridorConfig
+from probe.envs.go1 import PDGains
+from probe.envs.tasks import CommandConfig, DomainRandomization, Locomotion, Navigation
+from probe.envs.torchrl_env import ProbeEnv
+
+__all__ = ["EnvConfig", "build_env"]
+
+
+@dataclass
+class EnvConfig:
+    """What a recipe may set about its env (SI units)."""
+
+    task: Literal["locomotion", "navigation"] = "navigation"
+    num_envs: int = 16
+    nthread: int = 2
+    # Navigation scenes: one difficulty or several sampled uniformly; locomotion: None is flat ground.
+    difficulty: list[str] | None = field(default_factory=lambda: ["hard"])
+    kp: float = 35.0
+    kd: float = 0.5
+    action_scale: float = 0.25
+    gait_frequency: float = 3.0
+    domain_randomization: bool = True
+    time_limit: float = 60.0
+    goal_x: float = 3.4
+
+
+def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
+    """A :class:`ProbeEnv` for ``cfg`` seeded with ``seed``."""
+    gains = PDGains(kp=cfg.kp, kd=cfg.kd)
+    dr = DomainRandomization(enabled=cfg.domain_randomization)
+    if cfg.task == "navigation":
+        if not cfg.difficulty:
+            raise ValueError("env.difficulty: navigation needs at least one difficulty")
+        task = Navigation(difficulty=tuple(cfg.difficulty), corridor=CorridorConfig(goal_x=cfg.goal_x), gains=gains,
+                          dr=dr, time_limit=cfg.time_limit)
+    else:
+        from probe.envs.arena import Corridor
+
+        if cfg.difficulty and len(cfg.difficulty) != 1:
+            raise ValueError("env.difficulty: locomotion takes one difficulty (or none for flat ground)")
+        arena = Corridor(config=CorridorConfig(goal_x=cfg.goal_x)) if cfg.difficulty else None
+        task = Locomotion(commands=CommandConfig(), time_limit=cfg.time_limit, arena=arena,
+                          difficulty=cfg.difficulty[0] if cfg.difficulty else None, gains=gains, dr=dr)
+    return ProbeEnv(task, num_envs=cfg.num_envs, seed=seed, nthread=cfg.nthread, action_scale=cfg.action_scale,
+                    gait_frequency=cfg.gait_frequency)

@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from probe.envs import DomainRandomization, make_env
+
+
+@pytest.mark.parametrize("task,kwargs", [("navigation", {"difficulty": "hard"}), ("locomotion", {})])
+def test_specs(task, kwargs):
+    env = make_env(task, num_envs=3, seed=0, **kwargs)
+    check_env_specs(env, seed=0)
+    td = env.rollout(4, break_when_any_done=False)
+    assert td.batch_size == torch.Size([3, 4])
+    for key in ("joint_pos", "joint_vel", "joint_torque", "pose", "gravity"):
+        assert td["next", key].dtype == torch.float32
+    assert td["next", "obstacles", "pose"].shape[-2:] == (env.n_slots, 3)
+
+
+def _rollout(seed, steps=40):
+    env = make_env("navigation", num_envs=3, difficulty=("easy", "medium", "hard"), seed=seed)
+    gen = torch.Generator().manual_seed(0)
+    actions = 0.3 * torch.randn(steps, 3, 12, generator=gen)
+    td = env.reset()
+    out = []
+    for a in actions:
+        td["action"] = a
+        td = env.step(td)
+        out.append(td["next"].clone())
+        td = td["next"]
+    return torch.stack(out)
+
+
+def test_seed_reproduces_the_rollout_bit_for_bit():
+    a, b = _rollout(5), _rollout(5)
+    assert (a == b).all()
+    c = _rollout(6)
+    assert not torch.equal(a["obstacles", "pose"][0], c["obstacles", "pose"][0])
+
+
+def test_scene_depends_only_on_its_own_seed():
+    e2 = make_env("navigation", num_envs=2, difficulty="hard", seed=9)
+    e4 = make_env("navigation", num_envs=4, difficulty="hard", seed=9)
+    p2 = e2.reset()["obstacles", "pose"]
+    # derive_seeds is a prefix-stable stream: scene 0 and 1 are the same whatever B is.
+    assert torch.equal(p2, e4.reset()["obstacles", "pose"][:2])
+
+
+def test_partial_reset_keeps_other_scenes():
+    env = make_env("navigation", num_envs=2, difficulty="hard", seed=1)
+    td = env.reset()
+    for _ in range(5):
+        td["action"] = torch.zeros(2, 12)
+        td = env.step(td)["next"]
+    before = td["pose"].clone()
+    td["_reset"] = torch.tensor([[True], [False]])
+    after = env.reset(td)
+    assert torch.equal(after["pose"][1], before[1])
+    assert torch.allclose(after["pose"][0], torch.zeros(3))
+    assert after["elapsed"][0, 0] == 0 and after["elapsed"][1, 0] > 0
+
+
+def test_physics_blowup_resets_one_scene_and_spares_the_rest():
+    env = make_env("navigation", num_envs=3, difficulty="hard", seed=2, dr=DomainRandomization(enabled=False))
+    td = env.reset()
+    td["action"] = torch.zeros(3, 12)
+    td = env.step(td)["next"]
+    clean = make_env("navigation", num_envs=3, difficulty="hard", seed=2, dr=DomainRandomization(enabled=False))
+    ref = clean.reset()
+    ref["action"] = torch.zeros(3, 12)
+    ref = clean.step(ref)["next"]
+    # Poison scene 1: an absurd velocity makes MuJoCo's integrator diverge.
+    env.sim.state[1, env.sim._qvel] = 1e12
+    clean_state = env.sim.state[[0, 2]].copy()
+    td["action"] = torch.zeros(3, 12)
+    out = env.step(td)["next"]
+    ref["action"] = torch.zeros(3, 12)
+    ref = clean.step(ref)["next"]
+    assert out["physics_blowup"].squeeze(-1).tolist() == [False, True, False]
+    assert out["truncated"].squeeze(-1).tolist() == [False, True, False]
+    assert env.blowup_count == 1
+    assert torch.isfinite(out["joint_pos"]).all()
+    # The other scenes evolve exactly as in an untouched env.
+    assert torch.equal(out["pose"][[0, 2]], ref["pose"][[0, 2]])
+    assert not np.array_equal(env.sim.state[[0, 2]], clean_state)
+    # The next reset of the blown-up scene gives a clean episode.
+    out["_reset"] = out["done"].clone()
+    again = env.reset(out)
+    assert torch.allclose(again["pose"][1], torch.zeros(3)) and torch.isfinite(again["joint_vel"]).all()
+
+
+def test_navigation_command_enters_through_the_tensordict():
+    env = make_env("navigation", num_envs=2, difficulty="easy", seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(2, 12)
+    td["command"] = torch.tensor([[0.3, 0.0, 0.1], [0.9, -0.9, 0.0]])  # out of range: clamped
+    out = env.step(td)["next"]
+    assert torch.allclose(out["command"], torch.tensor([[0.3, 0.0, 0.1], [0.4, -0.4, 0.0]]))
+
+
+def test_locomotion_commands_are_sampled_in_range():
+    env = make_env("locomotion", num_envs=8, seed=3)
+    cmd = env.reset()["command"]
+    assert (cmd.abs() <= 0.4).all() and cmd.abs().sum() > 0

@@ -1,0 +1,58 @@
+"""Every recipe and config in the registry is consistent and valid.
+
+Parametrised from the registry, so a newly registered recipe or config is checked with no
+edit here (with an empty registry the parametrised tests are simply not collected).
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import pytest
+
+from probe.config import from_dict, launch_recipe, load_config, to_dict
+from recipes import _registry
+
+RECIPES = list(_registry.all_recipes().values())
+CONFIGS = [(r.name, c) for r, c in _registry.all_configs()]
+
+
+def test_registry_is_consistent():
+    # all_recipes() raises on duplicate recipes, a config listed twice, or a bad name.
+    names = list(_registry.all_recipes())
+    assert len(names) == len(_registry.RECIPES)
+
+
+def test_every_registered_config_file_exists():
+    missing = [str(r.config_path(c)) for r, c in _registry.all_configs() if not r.config_path(c).is_file()]
+    assert not missing, f"registered but missing: {missing}"
+
+
+def test_every_config_file_is_registered():
+    registered = {c for _, c in _registry.all_configs()}
+    orphans = sorted(p.name for p in _registry.CONFIG_DIR.glob("*.y*ml") if p.stem not in registered)
+    assert not orphans, f"config files not listed in recipes/_registry.py: {orphans}"
+
+
+@pytest.mark.parametrize("recipe, config", CONFIGS, ids=[f"{r}/{c}" for r, c in CONFIGS])
+def test_shipped_config_validates(recipe, config):
+    entry = _registry.get_recipe(recipe)
+    path = entry.config_path(config)
+    first = path.read_text(encoding="utf-8").split("\n", 1)[0]
+    assert re.fullmatch(rf"# probe run {recipe} --config {config}(\s.*)?", first), (
+        f"{path.name}: line 1 must be '# probe run {recipe} --config {config}', got {first!r}"
+    )
+    assert launch_recipe(path) == recipe
+    load_config(entry.load().Config, path)
+
+
+@pytest.mark.parametrize("entry", RECIPES, ids=[r.name for r in RECIPES])
+def test_recipe_defaults_round_trip(entry):
+    """Config defaults are well typed: saving and reloading them gives the same config."""
+    cfg_cls = entry.load().Config  # load() also checks Config/main/output_dir/seed
+    required = [f.name for f in dataclasses.fields(cfg_cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if required:
+        pytest.skip(f"no defaults for {required}")
+    cfg = cfg_cls()
+    assert from_dict(cfg_cls, to_dict(cfg)) == cfg
