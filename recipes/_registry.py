@@ -86,6 +86,8 @@ class Recipe:
 # Keep sorted roughly in pipeline order; `probe ls` shows them in this order.
 RECIPES: tuple[Recipe, ...] = (
     Recipe("rollout", configs=("rollout_cpu",), summary="roll out sampled scenes with a controller and report"),
+    Recipe("train_locomotion", configs=("train_locomotion_cpu",),
+           summary="PPO for the locomotion policy pi_loc (resumable)"),
 )
 
 

@@ -35,14 +35,20 @@ class RewardInputs:
 
 
 # ---------------------------------------------------------------------------------- locomotion
+# Tracking kernels exp(-err² / σ). legged_gym's σ = 0.25 suits commands of a few m/s; PROBE's
+# commands stay within ±0.4, where that kernel barely tells 0.1 m/s of error from none.
+TRACKING_SIGMA_LIN = 0.05  # (m/s)²
+TRACKING_SIGMA_ANG = 0.1  # (rad/s)²
+
+
 def tracking_lin_vel(r: RewardInputs):
     err = ((r.command[:, :2] - r.read["base_lin_vel"][:, :2]) ** 2).sum(-1)
-    return np.exp(-err / 0.25)
+    return np.exp(-err / TRACKING_SIGMA_LIN)
 
 
 def tracking_ang_vel(r: RewardInputs):
     err = (r.command[:, 2] - r.read["base_ang_vel"][:, 2]) ** 2
-    return np.exp(-err / 0.25)
+    return np.exp(-err / TRACKING_SIGMA_ANG)
 
 
 def lin_vel_z(r: RewardInputs):
