@@ -1,13 +1,15 @@
 """Env throughput against raw MuJoCo, on one Hard scene and one trotting action sequence.
 
-    python benchmarks/env_throughput.py [--steps 500] [--batch 64]
+    python benchmarks/env_throughput.py [--steps 500] [--batch 128] [--rounds 3]
 
 1. Records an action sequence: the scripted trot at vx = 0.3 m/s walking into the boxes of a Hard
    scene (so the solver works as it does in training, not on a robot standing still).
 2. Raw MuJoCo: one MjData of that scene, ``mj_step(nstep=substeps)`` per control step, one core.
 3. ProbeEnv at B = 1 and batched at B (both cores), replaying the same actions in the same scene.
 Prints control steps/s, each env rate as a ratio to 2 x the raw single-core rate, and last a JSON
-line with ``ratio_batched``.
+line with ``ratio_batched``. The machines are noisy (±30 % between back-to-back runs of the same
+loop), so the three measurements are taken in ``rounds`` interleaved rounds, each env rate is
+divided by the raw rate of its own round, and the median over rounds is reported.
 """
 from __future__ import annotations
 
@@ -80,23 +82,28 @@ def env_rate(batch, actions):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=500)
-    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--batch", type=int, default=128)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
     actions, env, pose, touched = record_actions(args.steps)
-    raw = max(raw_rate(env, actions) for _ in range(3))
-    one = env_rate(1, actions)
-    batched = env_rate(args.batch, actions)
-    ref = 2 * raw
+    rounds = []
+    for _ in range(args.rounds):
+        raw = raw_rate(env, actions)
+        rounds.append((raw, env_rate(1, actions), env_rate(args.batch, actions)))
+    raw, one, batched = (float(np.median([r[i] for r in rounds])) for i in range(3))
+    r1 = float(np.median([r[1] / (2 * r[0]) for r in rounds]))
+    rb = float(np.median([r[2] / (2 * r[0]) for r in rounds]))
     print(f"scene: hard (seed {SCENE_SEED}); {args.steps} control steps of {env.dt * 1e3:.0f} ms "
           f"({env.sim.substeps} substeps); trot ends at x = {pose[0]:.2f} m, boxes touched: {touched.tolist()}")
+    print(f"medians over {args.rounds} interleaved rounds")
     print(f"{'what':<34}{'control steps/s':>16}{'ratio to 2x raw':>18}")
-    print(f"{'raw MuJoCo, 1 core':<34}{raw:>16.0f}{raw / ref:>18.3f}")
-    print(f"{'ProbeEnv B=1':<34}{one:>16.0f}{one / ref:>18.3f}")
-    print(f"{f'ProbeEnv B={args.batch}, 2 threads':<34}{batched:>16.0f}{batched / ref:>18.3f}")
+    print(f"{'raw MuJoCo, 1 core':<34}{raw:>16.0f}{0.5:>18.3f}")
+    print(f"{'ProbeEnv B=1':<34}{one:>16.0f}{r1:>18.3f}")
+    print(f"{f'ProbeEnv B={args.batch}, 2 threads':<34}{batched:>16.0f}{rb:>18.3f}")
     print(json.dumps({"raw_steps_per_s": round(raw, 1), "env_b1_steps_per_s": round(one, 1),
-                      "env_batched_steps_per_s": round(batched, 1), "batch": args.batch,
-                      "ratio_b1": round(one / ref, 3), "ratio_batched": round(batched / ref, 3)}))
+                      "env_batched_steps_per_s": round(batched, 1), "batch": args.batch, "rounds": args.rounds,
+                      "ratio_b1": round(r1, 3), "ratio_batched": round(rb, 3)}))
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ def _atomic_replace(path: str, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is meant to be shared
         os.replace(tmp, path)  # atomic on POSIX: readers see the old file or the new one
     except BaseException:
         if os.path.exists(tmp):

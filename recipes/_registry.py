@@ -88,6 +88,8 @@ RECIPES: tuple[Recipe, ...] = (
     Recipe("rollout", configs=("rollout_cpu",), summary="roll out sampled scenes with a controller and report"),
     Recipe("train_locomotion", configs=("train_locomotion_cpu",),
            summary="PPO for the locomotion policy pi_loc (resumable)"),
+    Recipe("eval_locomotion", configs=("eval_locomotion_cpu",),
+           summary="tracking, fall and push-fall rates of pi_loc or the scripted trot"),
 )
 
 

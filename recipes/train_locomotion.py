@@ -22,7 +22,6 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -32,26 +31,8 @@ from tqdm import tqdm
 from probe.checkpoint import load_checkpoint, save_checkpoint
 from probe.envs.factory import EnvConfig, build_env
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig, loc_transforms
+from probe.policies.ppo import PPOConfig, PPOUpdater
 from probe.seeding import rng_state, seed_everything, set_rng_state
-
-
-@dataclass
-class PPOConfig:
-    steps_per_env: int = 32  # rollout length per iteration; frames per batch = steps × num_envs
-    total_frames: int = 12_000_000
-    max_wall_minutes: float = 85.0  # stop (and checkpoint) after this much training time
-    epochs: int = 5
-    minibatches: int = 4
-    lr: float = 1e-3
-    desired_kl: float = 0.01  # adaptive learning rate (rsl_rl)
-    clip_epsilon: float = 0.2
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    entropy_coeff: float = 0.005
-    critic_coeff: float = 1.0
-    adaptation_coeff: float = 1.0
-    max_grad_norm: float = 1.0
-    update_threads: int = 2
 
 
 @dataclass
@@ -62,6 +43,7 @@ class Config:
                                                              time_limit=20.0))
     policy: LocoPolicyConfig = field(default_factory=LocoPolicyConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    adaptation_coeff: float = 1.0  # weight of the student's regression onto the privileged physics
     checkpoint_every: int = 25  # iterations
     resume: bool = False
     torch_threads: int = 1  # the physics threads take the cores; the MLPs are small
@@ -126,8 +108,13 @@ def main(cfg: Config) -> None:
     frames_per_batch = p.steps_per_env * cfg.env.num_envs
     collector = Collector(env, policy.policy, frames_per_batch=frames_per_batch, total_frames=-1,
                           auto_register_policy_transforms=False)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
-                          batch_size=frames_per_batch // p.minibatches)
+
+    def adaptation_loss(mb):
+        return cfg.adaptation_coeff * torch.nn.functional.mse_loss(policy.adaptation_net(mb["loc_history"]),
+                                                                   mb["privileged"])
+
+    updater = PPOUpdater(loss_fn, optim, policy.parameters(), p, frames_per_batch, extra_loss=adaptation_loss)
+    updater.set_lr(lr)
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     try:
         from torchrl.record.loggers import TensorboardLogger
@@ -143,6 +130,7 @@ def main(cfg: Config) -> None:
     t_start = time.time() - wall
 
     def checkpoint():
+        lr = updater.lr
         meta = {"iteration": iteration, "frames": frames, "wall_s": time.time() - t_start, "lr": lr, **manifest}
         state = {"policy": policy.state_dict(), "optim": optim.state_dict(), "rng": rng_state(),
                  "env_rng": _env_rng_state(env)}
@@ -154,45 +142,15 @@ def main(cfg: Config) -> None:
             break
         with torch.no_grad():
             gae(data)
-        flat = data.reshape(-1)
-        buffer.empty()
-        buffer.extend(flat)
-        stats = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "loss_adaptation": 0.0, "kl": 0.0}
-        n_updates = 0
-        # The physics threads are idle during the update: let torch have both cores.
-        torch.set_num_threads(p.update_threads)
-        for _ in range(p.epochs):
-            for _ in range(p.minibatches):
-                mb = buffer.sample()
-                out = loss_fn(mb)
-                z = policy.adaptation_net(mb["loc_history"])
-                loss_adapt = torch.nn.functional.mse_loss(z, mb["privileged"])
-                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"] + p.adaptation_coeff * loss_adapt
-                optim.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), p.max_grad_norm)
-                kl = out["kl_approx"].detach()
-                if p.desired_kl > 0:
-                    if kl > 2 * p.desired_kl:
-                        lr = max(1e-5, lr / 1.5)
-                    elif kl < p.desired_kl / 2:
-                        lr = min(1e-2, lr * 1.5)
-                    for g in optim.param_groups:
-                        g["lr"] = lr
-                optim.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy"):
-                    stats[k] += out[k].detach()
-                stats["loss_adaptation"] += loss_adapt.detach()
-                stats["kl"] += kl
-                n_updates += 1
-        torch.set_num_threads(cfg.torch_threads)
+        stats = updater.update(data.reshape(-1))
+        lr = updater.lr
         collector.update_policy_weights_()
         iteration += 1
         frames += frames_per_batch
         if iteration % 5 == 0 or iteration == 1:
             nxt = data["next"]
             ends = nxt["done"].sum().clamp(min=1)
-            log = {k: float(v) / n_updates for k, v in stats.items()}
+            log = dict(stats)
             log.update({f"reward/{k}": float(nxt["reward_terms", k].mean()) / env.base_env.dt for k in terms})
             log.update({k: float(v) for k, v in tracking_errors(data).items()})
             log.update({"fall_rate": float(nxt["terminated"].sum() / ends), "episodes": float(nxt["done"].sum()),

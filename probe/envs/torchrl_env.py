@@ -98,6 +98,7 @@ class ProbeEnv(EnvBase):
         self.prev_joint_vel = np.zeros((b, 12))
         self.prev_box_xy = np.zeros((b, s, 2))
         self.blowup_count = 0
+        self._queued = {}
         self._is_loco = isinstance(task, Locomotion)
         self._make_specs()
         self._set_seed(seed)
@@ -144,6 +145,10 @@ class ProbeEnv(EnvBase):
         self.sim.set_episode(b, episode)
         self._reset_bookkeeping(mask)
 
+    def queue_episode(self, b: int, episode) -> None:
+        """Makes the next reset of scene ``b`` start ``episode`` instead of sampling one."""
+        self._queued[int(b)] = episode
+
     def _reset_bookkeeping(self, mask):
         self.tracker.reset(mask)
         self.elapsed[mask] = 0.0
@@ -164,7 +169,10 @@ class ProbeEnv(EnvBase):
         else:
             mask = np.ones(self.num_envs, bool)
         idx = np.flatnonzero(mask)
-        self.sim.reset(idx, self.random_states)
+        queued = [b for b in idx if b in self._queued]
+        for b in queued:
+            self.sim.set_episode(int(b), self._queued.pop(b))
+        self.sim.reset(np.setdiff1d(idx, queued), self.random_states)
         self._reset_bookkeeping(mask)
         read = self.sim.read()
         zeros = np.zeros(self.num_envs, bool)
@@ -238,24 +246,29 @@ class ProbeEnv(EnvBase):
 
     # ------------------------------------------------------------------ output
     def _observation(self, read, touched, success, blown) -> TensorDict:
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-        tb = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=bool))  # noqa: E731
+        b, s = self.num_envs, self.n_slots
         angle = 2 * np.pi * (self.phase[:, None] + TROT_OFFSETS)
-        clock = np.concatenate([np.sin(angle), np.cos(angle)], -1)
-        b = self.batch_size
+        floats = (
+            ("gravity", read["gravity"]), ("joint_pos", read["joint_pos"]), ("joint_vel", read["joint_vel"]),
+            ("joint_torque", read["joint_torque"]), ("prev_action", self.action), ("command", self.command),
+            ("clock", np.concatenate([np.sin(angle), np.cos(angle)], -1)), ("base_lin_vel", read["base_lin_vel"]),
+            ("base_ang_vel", read["base_ang_vel"]), ("base_height", read["base_pos"][:, 2:3]), ("pose", read["pose"]),
+            ("planar_vel", read["planar_vel"]), ("foot_contact", read["foot_contact"]),
+            ("privileged", self.sim.privileged), ("elapsed", self.elapsed[:, None]),
+            ("box_pose", read["box_pose"].reshape(b, -1)), ("box_size", self.sim.box_size.reshape(b, -1)),
+        )
+        # One float32 conversion and one tensor for all float keys; the keys are views into it.
+        flat = torch.from_numpy(np.concatenate([a for _, a in floats], axis=1).astype(np.float32))
+        parts = dict(zip((k for k, _ in floats), flat.split([a.shape[1] for _, a in floats], dim=1)))
+        flags = torch.from_numpy(np.concatenate([self.sim.present, self.sim.static, touched, success[:, None],
+                                                 blown[:, None]], axis=1))
+        present, static, touched_t, success_t, blown_t = flags.split([s, s, s, 1, 1], dim=1)
         obstacles = TensorDict({
-            "present": tb(self.sim.present), "static": tb(self.sim.static), "pose": t(read["box_pose"]),
-            "size": t(self.sim.box_size), "touched": tb(touched),
-        }, batch_size=b)
-        return TensorDict({
-            "gravity": t(read["gravity"]), "joint_pos": t(read["joint_pos"]), "joint_vel": t(read["joint_vel"]),
-            "joint_torque": t(read["joint_torque"]), "prev_action": t(self.action), "command": t(self.command),
-            "clock": t(clock), "base_lin_vel": t(read["base_lin_vel"]), "base_ang_vel": t(read["base_ang_vel"]),
-            "base_height": t(read["base_pos"][:, 2:3]), "pose": t(read["pose"]), "planar_vel": t(read["planar_vel"]),
-            "foot_contact": t(read["foot_contact"]), "privileged": t(self.sim.privileged),
-            "elapsed": t(self.elapsed[:, None]), "success": tb(success[:, None]), "physics_blowup": tb(blown[:, None]),
-            "obstacles": obstacles,
-        }, batch_size=b)
+            "present": present, "static": static, "pose": parts.pop("box_pose").view(b, s, 3),
+            "size": parts.pop("box_size").view(b, s, 2), "touched": touched_t,
+        }, batch_size=self.batch_size)
+        parts.update(success=success_t, physics_blowup=blown_t, obstacles=obstacles)
+        return TensorDict(parts, batch_size=self.batch_size)
 
     def _terms_td(self, terms: dict) -> TensorDict:
         return TensorDict({k: torch.from_numpy(v.astype(np.float32)).unsqueeze(-1) for k, v in terms.items()},

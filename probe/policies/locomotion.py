@@ -50,7 +50,9 @@ class LocoPolicyConfig:
     critic_hidden: list[int] = field(default_factory=lambda: [512, 256, 128])
     adaptation_hidden: list[int] = field(default_factory=lambda: [256, 128])
     history: int = 30  # control steps of proprioception the student reads
-    init_log_std: float = -1.0  # in action units (0.25 rad): std ≈ 0.09 rad at the start
+    # In action units (0.25 rad): std ≈ 0.15 rad at the start. A smaller std makes the KL-adaptive
+    # learning rate of PPO collapse (KL grows as Δμ²/σ²).
+    init_log_std: float = -0.5
     action_scale: float = 0.25  # must equal the env's
     stride_x: float = 0.6
     stride_y: float = 0.5
@@ -151,3 +153,31 @@ class LocoPolicy(nn.Module):
 
     def config_dict(self) -> dict:
         return asdict(self.config)
+
+
+def load_locomotion_policy(path: str) -> tuple[LocoPolicy, dict]:
+    """Loads π_loc from a shipped checkpoint (kind ``locomotion``) or a training checkpoint
+    (kind ``locomotion_train``); returns the policy in eval mode and the checkpoint's meta.
+
+    Raises:
+        probe.checkpoint.CheckpointError: missing, corrupt or mismatched file.
+    """
+    from probe.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        ck = load_checkpoint(path, "locomotion")
+    except CheckpointError as e:
+        if "expected 'locomotion'" not in str(e):
+            raise
+        ck = load_checkpoint(path, "locomotion_train")
+    try:
+        cfg = LocoPolicyConfig(**ck["config"]["policy"])
+    except TypeError as e:
+        raise CheckpointError(f"{path}: policy config does not match LocoPolicyConfig ({e})") from None
+    policy = LocoPolicy(cfg)
+    try:
+        policy.load_state_dict(ck["state"]["policy"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not match the policy config ({e})") from None
+    policy.eval()
+    return policy, {**ck.get("meta", {}), "policy_config": ck["config"]["policy"]}

@@ -1,0 +1,194 @@
+"""ORM benchmark: training throughput, streaming latency and full-recompute latency.
+
+    python benchmarks/orm.py            # ~1-2 min on 2 cores
+    python benchmarks/orm.py --threads 1
+
+Measures, on CPU with ``torch.set_num_threads(threads)`` (default 2):
+
+* training tokens/s (forward + ORMLoss + backward + Adam step) for the "cpu" and "paper"
+  sizes, float32 and bf16 autocast, on synthetic trajectories of 750 steps;
+* streaming ms/step with a full 1500-step history (the cache is filled by ``prefill``, then
+  steps are timed while the window slides), precision fp32 (exact) and the fast modes;
+* full-recompute ms of one 1500-step history (what streaming replaces), both sizes.
+
+Latencies are medians over interleaved rounds (the modes alternate, so a burst of load
+from other processes hits them alike). The machine's state is printed with the results:
+the read bandwidth over 50 MB and the load average, since the step is memory-bound.
+The last line is a JSON object with the headline numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from probe.orm import ORM, ORMConfig, ORMLoss, ORMNet, StreamingORM  # noqa: E402
+
+HISTORY = 1500  # 60 s at 25 Hz: the longest episode, the training context
+Q_DEFAULT = torch.tensor((0.0, 0.9, -1.8) * 4)
+
+
+def synthetic_batch(B: int, T: int, N: int = 3, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    contact = torch.zeros(B, T, N, dtype=torch.bool)
+    contact[:, T // 3:, 0] = True
+    contact[:, T // 2:, 1] = True
+    pose = torch.rand(B, T, N, 3, generator=g)
+    pose[..., 2] = math.pi * (2 * pose[..., 2] - 1)
+    return TensorDict(
+        {
+            "joint_pos": Q_DEFAULT + 0.2 * torch.randn(B, T, 12, generator=g),
+            "joint_vel": 5 * torch.randn(B, T, 12, generator=g),
+            "joint_torque": 8 * torch.randn(B, T, 12, generator=g),
+            "pose": torch.randn(B, T, 3, generator=g),
+            "mask": torch.ones(B, T, dtype=torch.bool),
+            "obstacles": {
+                "contact": contact,
+                "static": torch.rand(B, T, N, generator=g) > 0.5,
+                "pose": pose,
+                "size": 0.4 + torch.rand(B, T, N, 2, generator=g),
+            },
+        },
+        [B, T],
+    )
+
+
+def train_tokens_per_s(cfg: ORMConfig, B: int, T: int, min_steps: int, min_time: float) -> float:
+    torch.manual_seed(0)
+    orm = ORM(cfg).train()
+    loss_fn = ORMLoss(orm)
+    opt = torch.optim.Adam(orm.parameters(), lr=1e-4)
+    td = synthetic_batch(B, T)
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        out = loss_fn(td)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        opt.step()
+
+    step()  # warm-up (allocations, oneDNN primitive creation)
+    n, t0 = 0, time.perf_counter()
+    while n < min_steps or time.perf_counter() - t0 < min_time:
+        step()
+        n += 1
+    return B * T * n / (time.perf_counter() - t0)
+
+
+def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per_round: int = 5) -> dict[str, float]:
+    """Median ms/step of each StreamingORM variant (kwargs), rounds interleaved until ``budget_s``."""
+    g = torch.Generator().manual_seed(1)
+    hist = [torch.randn(1, HISTORY, d, generator=g) for d in (12, 12, 12, 3)]
+    x = [torch.randn(1, d, generator=g) for d in (12, 12, 12, 3)]
+    streams = {}
+    for label, kwargs in variants.items():
+        s = StreamingORM(net, 1, **kwargs)
+        s.prefill(*hist)
+        for _ in range(3):
+            s.step(*x)  # warm-up; the window now slides at every step
+        streams[label] = s
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    t0 = time.perf_counter()
+    rounds = 0
+    while rounds < 3 or time.perf_counter() - t0 < budget_s:
+        for label, s in streams.items():
+            for _ in range(steps_per_round):
+                t = time.perf_counter()
+                s.step(*x)
+                times[label].append(time.perf_counter() - t)
+        rounds += 1
+    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
+
+
+def recompute_ms(net: ORMNet, reps: int, budget_s: float) -> float:
+    g = torch.Generator().manual_seed(2)
+    hist = [torch.randn(1, HISTORY, d, generator=g) for d in (12, 12, 12, 3)]
+    ts = []
+    with torch.inference_mode():
+        net(*hist)
+        t0 = time.perf_counter()
+        while len(ts) < reps or (len(ts) < 3 * reps and time.perf_counter() - t0 < budget_s):
+            t = time.perf_counter()
+            net(*hist)
+            ts.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(ts)
+
+
+def bandwidth_gb_s() -> float:
+    x = torch.ones(50 * 2**20 // 4)
+    x.sum()
+    ts = []
+    for _ in range(20):
+        t = time.perf_counter()
+        x.sum()
+        ts.append(time.perf_counter() - t)
+    return 50 / 1024 / statistics.median(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seq", type=int, default=750, help="training sequence length")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    t_start = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    bw0 = bandwidth_gb_s()
+
+    sizes = {"cpu": ORMConfig.cpu(), "paper": ORMConfig.paper()}
+    batch = {"cpu": 8, "paper": 2}
+    rows, res = [], {}
+    for name, cfg in sizes.items():
+        for amp in ("fp32", "bf16"):
+            c = ORMConfig.from_dict({**cfg.to_dict(), "autocast_dtype": None if amp == "fp32" else "bfloat16"})
+            tps = train_tokens_per_s(c, batch[name], args.seq, min_steps=2, min_time=4.0)
+            res[f"train_tokens_per_s_{name}_{amp}"] = round(tps, 1)
+            rows.append((f"train {name} {amp}", f"B={batch[name]} T={args.seq}", f"{tps:,.0f} tokens/s"))
+
+    # fp32 is exact (the headline number); bf16/int8 are the fast weight modes; the "1t"
+    # variants run the step on one intra-op thread (see StreamingORM(num_threads=...)).
+    variants = {
+        "": dict(precision="fp32"),
+        "_bf16": dict(precision="bf16"),
+        "_int8": dict(precision="int8"),
+        "_1t": dict(precision="fp32", num_threads=1),
+        "_int8_1t": dict(precision="int8", num_threads=1),
+    }
+    for name, cfg in sizes.items():
+        torch.manual_seed(0)
+        net = ORMNet(cfg).eval()
+        ms = stream_ms(net, variants, budget_s=12.0)
+        for label, kwargs in variants.items():
+            res[f"stream_ms_{name}{label}"] = round(ms[label], 3)
+            mode = f"{kwargs['precision']}" + (", 1 thread" if "num_threads" in kwargs else "")
+            rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1", f"{ms[label]:.3f} ms/step"))
+        r = recompute_ms(net, reps=3, budget_s=5.0)
+        res[f"recompute_ms_{name}"] = round(r, 2)
+        rows.append((f"recompute {name}", f"T={HISTORY}, B=1", f"{r:.1f} ms"))
+
+    res["bandwidth_gb_s"] = round(min(bw0, bandwidth_gb_s()), 1)
+    res["loadavg_1min"] = round(max(load0, os.getloadavg()[0]), 2)
+    res["threads"] = args.threads
+    res["wall_s"] = round(time.perf_counter() - t_start, 1)
+    rows.append(("machine", f"{args.threads} threads", f"{res['bandwidth_gb_s']} GB/s read (50 MB), load {res['loadavg_1min']}"))
+
+    w = [max(len(r[i]) for r in rows) for i in range(3)]
+    print(f"{'measure':<{w[0]}}  {'setting':<{w[1]}}  result")
+    print(f"{'-' * w[0]}  {'-' * w[1]}  {'-' * w[2]}")
+    for r in rows:
+        print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]}")
+    print(f"targets (2 cores): stream paper <= 2 ms, stream cpu <= 0.5 ms; total {res['wall_s']} s")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
