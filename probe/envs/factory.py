@@ -28,6 +28,9 @@ class EnvConfig:
     domain_randomization: bool = True
     time_limit: float = 60.0
     goal_x: float = 3.4
+    # {term: scale} for the task's reward terms; None keeps the task's defaults (the authors' scales
+    # for navigation, legged_gym's for locomotion).
+    reward_scales: dict[str, float] | None = None
 
 
 def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
@@ -38,7 +41,7 @@ def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
         if not cfg.difficulty:
             raise ValueError("env.difficulty: navigation needs at least one difficulty")
         task = Navigation(difficulty=tuple(cfg.difficulty), corridor=CorridorConfig(goal_x=cfg.goal_x), gains=gains,
-                          dr=dr, time_limit=cfg.time_limit)
+                          dr=dr, time_limit=cfg.time_limit, reward_scales=cfg.reward_scales)
     else:
         from probe.envs.arena import Corridor
 
@@ -46,6 +49,7 @@ def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
             raise ValueError("env.difficulty: locomotion takes one difficulty (or none for flat ground)")
         arena = Corridor(config=CorridorConfig(goal_x=cfg.goal_x)) if cfg.difficulty else None
         task = Locomotion(commands=CommandConfig(), time_limit=cfg.time_limit, arena=arena,
+                          reward_scales=cfg.reward_scales,
                           difficulty=cfg.difficulty[0] if cfg.difficulty else None, gains=gains, dr=dr)
     return ProbeEnv(task, num_envs=cfg.num_envs, seed=seed, nthread=cfg.nthread, action_scale=cfg.action_scale,
                     gait_frequency=cfg.gait_frequency)

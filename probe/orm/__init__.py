@@ -1,0 +1,46 @@
+"""PROBE's Obstacle Reconstruction Module (ORM): model, loss, slot matching, streaming, checkpoints.
+
+>>> from probe.orm import ORM, ORMConfig, ORMLoss, StreamingORM
+>>> orm = ORM(ORMConfig.cpu())            # input set D, 128-d, 2 blocks
+>>> loss = ORMLoss(orm)                    # paper objective, authors' weights
+>>> stream = StreamingORM(orm.eval(), batch_size=4)
+"""
+from .checkpoint import ORMCheckpointError, load_orm_checkpoint, read_orm_checkpoint, save_orm_checkpoint
+from .config import CHANNEL_DIMS, CHANNELS, GO1_Q_DEFAULT, INPUT_SETS, N_TARGETS, ORMConfig
+from .loss import ORMLoss
+from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
+from .normalization import (
+    InputNormalizer,
+    denormalize_targets,
+    normalize_targets,
+    wrap_angle,
+    wrap_normalized_angle,
+)
+from .slots import first_contact_order, order_obstacles_by_first_contact, permute_slots
+from .streaming import StreamingORM
+
+__all__ = [
+    "CHANNELS",
+    "CHANNEL_DIMS",
+    "DEFAULT_OUT_KEYS",
+    "GO1_Q_DEFAULT",
+    "INPUT_SETS",
+    "N_TARGETS",
+    "InputNormalizer",
+    "ORM",
+    "ORMCheckpointError",
+    "ORMConfig",
+    "ORMLoss",
+    "ORMNet",
+    "StreamingORM",
+    "denormalize_targets",
+    "first_contact_order",
+    "load_orm_checkpoint",
+    "normalize_targets",
+    "order_obstacles_by_first_contact",
+    "permute_slots",
+    "read_orm_checkpoint",
+    "save_orm_checkpoint",
+    "wrap_angle",
+    "wrap_normalized_angle",
+]

@@ -69,7 +69,8 @@ class PPOUpdater:
             return out["kl_approx"].detach()
         with torch.no_grad():
             new = self.loss_fn.actor_network.get_dist(mb.exclude("loc", "scale"))
-            new = getattr(new, "base_dist", new)
+            while not hasattr(new, "scale") and hasattr(new, "base_dist"):
+                new = new.base_dist  # Independent / TanhNormal wrap the Gaussian; KL is invariant to tanh
             old_loc, old_scale = mb["loc"], mb["scale"]
             kl = (torch.log(new.scale / old_scale) + (old_scale ** 2 + (old_loc - new.loc) ** 2) / (2 * new.scale ** 2)
                   - 0.5).sum(-1)

@@ -1,0 +1,382 @@
+"""Step-by-step ORM inference with a preallocated, sliding key/value cache.
+
+:class:`StreamingORM` runs a trained :class:`~probe.orm.ORMNet` one 25 Hz step at a time
+for ``B`` independent streams (e.g. the scenes of a batched env). Per stream it keeps the
+rotated keys and values of the last ``context`` steps of every layer in a ring buffer, so
+memory is bounded (``2·L·B·context·d_model`` floats) however long a run lasts.
+
+What it computes: exactly :meth:`ORMNet.forward` over the stream's whole history since its
+last reset, i.e. causal attention in which every layer sees the last ``context`` steps of
+the layer below (banded causal attention; :meth:`ORMNet.attention_mask`). Up to step
+``context`` this *is* recomputing the whole history. Beyond it:
+
+* why a cache stays exact when the window slides: keys are rotated (RoPE) with the absolute
+  step index of their stream and a rotary score depends only on the difference of the two
+  indices, so dropping the oldest entry leaves all other scores unchanged (absolute
+  position embeddings would invalidate the cache); ring order does not matter either,
+  attention being a permutation-invariant sum over the cached entries;
+* a 1-layer ORM then equals recomputing over the last ``context`` *inputs*. With ``L > 1``
+  layers no KV cache can: a cached key of layer ``l ≥ 1`` summarises ``context`` steps of
+  layer ``l−1``, so the receptive field is ``L·(context−1)+1`` steps, and truncating the
+  inputs to the last ``context`` steps would change every cached key at every step (a full
+  recompute, ~0.3 s a step at paper size). The ORM is trained on episodes of at most
+  ``context`` steps (T_max = 60 s = 1500 steps), where both definitions agree.
+
+Cost: all streams share one write slot per step (a Python int), so writing the cache is a
+slice copy; after a *partial* reset (some streams only) an additive mask hides the stale
+entries of the reset streams until their window has refilled (``context`` steps), after
+which the mask is dropped again. ``reset()`` with no mask restores the mask-free path.
+
+Precision modes (the step is memory-bound at B = 1: the paper-size weights are 50 MB in
+float32, the full cache 25 MB). ``"fp32"`` (default) reproduces :class:`ORMNet` to ~1e-6.
+The fast modes keep the residual stream, LayerNorms, RoPE, the embedding and the decoder
+in float32 and change the block weights: ``"bf16"`` (bfloat16, prepacked for oneDNN where
+available) halves their traffic, ``"int8"`` (weight-only int8 with one scale per output
+channel, bfloat16 activations) quarters it; their cache defaults to bfloat16 too
+(``kv_dtype``). Both deviate from fp32 by ~1e-3–1e-2 (relative) on the outputs, far below
+the ORM's accuracy (errors of ~0.1 m in the paper); ``benchmarks/orm.py`` measures them.
+``torch.compile`` of the step was tried and dropped: minutes of compilation, and slower
+than eager (Inductor does not generate code for the complex RoPE product).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from .config import CHANNEL_DIMS, N_TARGETS
+from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
+from .normalization import wrap_angle
+
+__all__ = ["StreamingORM"]
+
+_PRECISIONS = ("fp32", "bf16", "int8")
+_TWO_PI = 2.0 * math.pi
+
+
+def _mkldnn_bf16_ok() -> bool:
+    try:
+        if not (torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()):
+            return False
+        w = torch.zeros(8, 8, dtype=torch.bfloat16)
+        packed = torch.ops.mkldnn._reorder_linear_weight(w, 1)
+        torch.ops.mkldnn._linear_pointwise(torch.zeros(1, 8, dtype=torch.bfloat16), packed, None, "none", [], "")
+        return True
+    except Exception:  # any missing op or unsupported CPU: use the portable path
+        return False
+
+
+def _int8_ok() -> bool:
+    try:
+        w = torch.zeros(8, 8, dtype=torch.int8)
+        torch._weight_int8pack_mm(torch.zeros(1, 8, dtype=torch.bfloat16), w, torch.ones(8, dtype=torch.bfloat16))
+        return True
+    except Exception:  # private op: missing or unsupported on this build/device
+        return False
+
+
+class _Linear:
+    """A frozen linear layer for row-vector inputs: (B, in) float32 → (B, out) float32.
+
+    Built from a weight (out, in) and bias (out,) in float32, in the layout of ``precision``.
+    """
+
+    def __init__(self, w: torch.Tensor, b: torch.Tensor, precision: str, mkldnn_bf16: bool) -> None:
+        w, b = w.detach().float(), b.detach().float()
+        self.mode = precision
+        self.b = b.clone()
+        if precision == "fp32":
+            # (in, out) contiguous: addmm reads the weight once, row-major, per step.
+            self.wt = w.t().contiguous()
+        elif precision == "int8":
+            # Symmetric per-output-channel scales; the kernel takes (out, in) int8 + (out,) scales.
+            scale = w.abs().amax(dim=1).clamp_min(1e-12) / 127.0
+            self.wq = torch.round(w / scale[:, None]).clamp_(-127, 127).to(torch.int8).contiguous()
+            self.scale = scale.to(torch.bfloat16)
+        elif mkldnn_bf16:
+            self.mode = "bf16_mkldnn"
+            self.packed = torch.ops.mkldnn._reorder_linear_weight(w.to(torch.bfloat16).contiguous(), 1)
+        else:
+            self.w = w.to(torch.bfloat16).contiguous()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        mode = self.mode
+        if mode == "fp32":
+            return torch.addmm(self.b, x.float(), self.wt)
+        xb = x.to(torch.bfloat16)
+        if mode == "int8":
+            y = torch._weight_int8pack_mm(xb, self.wq, self.scale)
+        elif mode == "bf16_mkldnn":
+            y = torch.ops.mkldnn._linear_pointwise(xb, self.packed, None, "none", [], "")
+        else:
+            y = F.linear(xb, self.w)
+        return y.float().add_(self.b)
+
+
+def _lin(m: nn.Linear, precision: str, mk: bool) -> _Linear:
+    return _Linear(m.weight, m.bias, precision, mk)
+
+
+def _ln(m: nn.LayerNorm) -> tuple[torch.Tensor, torch.Tensor, float]:
+    return m.weight.detach().float().clone(), m.bias.detach().float().clone(), m.eps
+
+
+class StreamingORM(TensorDictModuleBase):
+    """Causal ORM inference for ``batch_size`` streams, one step per call.
+
+    ``forward(td)``: ``td`` of batch ``[B]`` holding the ORM's input keys, one step per
+    stream ((B, 12) rad, rad/s, Nm; (B, 3) pose m/rad). If ``reset_key`` (default
+    ``"is_init"``, written by TorchRL's ``InitTracker``) is present, streams where it is
+    True are reset *before* the step is consumed. Writes the ORM's output keys with batch
+    ``[B]`` (e.g. ``("orm", "pose")`` (B, N, 3)). ``step(*channels)`` is the tensor API,
+    :meth:`prefill` consumes a recorded history in one batched pass.
+
+    Weights are copied from ``orm`` at construction (in the layout the step wants); call
+    :meth:`sync_weights` after the model changes. Outputs are inference tensors.
+
+    Args:
+        orm: :class:`~probe.orm.ORM` or :class:`~probe.orm.ORMNet` (eval semantics are used).
+        batch_size: number of streams ``B``.
+        context: window in steps (default: the model's training context).
+        precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc).
+        kv_dtype: dtype of the key/value cache; default float32 for ``"fp32"``, bfloat16 for
+            the fast modes (halves the attention's memory traffic).
+        num_threads: intra-op threads during a step (restored after it): an int, None
+            (default: the process setting), or ``"auto"``: 1 thread when a block's weights
+            are under 1 MB, where thread synchronisation can cost more than it saves.
+        reset_key: key of a (B,) or (B, 1) bool reset flag, or None.
+        in_keys, out_keys: default to those of ``orm`` (an ``ORM``) or the channel names and
+            :data:`~probe.orm.DEFAULT_OUT_KEYS` (an ``ORMNet``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from probe.orm import ORM, ORMConfig, StreamingORM
+        >>> orm = ORM(ORMConfig(input_set="E", d_model=32, n_layers=2, d_ff=64, decoder_hidden=32, context=16)).eval()
+        >>> stream = StreamingORM(orm, batch_size=2)
+        >>> x = {"joint_torque": torch.randn(2, 40, 12), "pose": torch.randn(2, 40, 3)}
+        >>> for t in range(40):
+        ...     out = stream(TensorDict({k: v[:, t] for k, v in x.items()}, [2]))
+        >>> full = orm(TensorDict(x, [2, 40]))  # banded causal attention, 16 steps per layer
+        >>> bool((out["orm", "pose"] - full["orm", "pose"][:, -1]).abs().max() < 1e-5)
+        True
+        >>> stream.reset(torch.tensor([True, False]))  # new episode in stream 0 only
+    """
+
+    def __init__(
+        self,
+        orm: ORM | ORMNet,
+        batch_size: int = 1,
+        *,
+        context: int | None = None,
+        precision: str = "fp32",
+        kv_dtype: torch.dtype | None = None,
+        num_threads: int | str | None = None,
+        reset_key: NestedKey | None = "is_init",
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+    ) -> None:
+        super().__init__()
+        net = orm.module if isinstance(orm, ORM) else orm
+        if not isinstance(net, ORMNet):
+            raise ValueError(f"orm must be an ORM or ORMNet, got {type(orm).__name__}")
+        if precision not in _PRECISIONS:
+            raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
+        if not isinstance(batch_size, int) or batch_size <= 0:
+            raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
+        cfg = net.config
+        context = cfg.context if context is None else context
+        if not isinstance(context, int) or context <= 0:
+            raise ValueError(f"context must be a positive int, got {context!r}")
+        if kv_dtype is None:
+            kv_dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+        if kv_dtype not in (torch.float32, torch.bfloat16, torch.float16):
+            raise ValueError(f"kv_dtype must be float32, bfloat16 or float16, got {kv_dtype}")
+        if precision == "int8" and not _int8_ok():
+            raise ValueError("precision='int8' needs torch._weight_int8pack_mm, which this torch build lacks")
+        if num_threads == "auto":
+            block_bytes = 4 * cfg.d_model * (4 * cfg.d_model + 2 * cfg.d_ff)
+            num_threads = 1 if block_bytes < 2**20 else None
+        elif num_threads is not None and (not isinstance(num_threads, int) or num_threads <= 0):
+            raise ValueError(f"num_threads must be a positive int, None or 'auto', got {num_threads!r}")
+        if in_keys is None:
+            in_keys = list(orm.in_keys) if isinstance(orm, ORM) else list(cfg.channels)
+        if out_keys is None:
+            out_keys = list(orm.out_keys) if isinstance(orm, ORM) else list(DEFAULT_OUT_KEYS)
+        if len(in_keys) != len(cfg.channels):
+            raise ValueError(f"in_keys must give one key per channel {cfg.channels}, got {list(in_keys)}")
+        if len(out_keys) != len(DEFAULT_OUT_KEYS):
+            raise ValueError(f"out_keys must have {len(DEFAULT_OUT_KEYS)} entries, got {list(out_keys)}")
+        self.in_keys = list(in_keys)
+        self.out_keys = list(out_keys)
+        self.reset_key = reset_key
+        self.net = net
+        self.config = cfg
+        self.batch_size, self.context, self.precision, self.num_threads = batch_size, context, precision, num_threads
+        self._mkldnn = precision == "bf16" and _mkldnn_bf16_ok()
+        H, hd, L = cfg.n_heads, cfg.head_dim, cfg.n_layers
+        dev = next(net.parameters()).device
+        # Preallocated state; everything below is reused in place at every step.
+        self.kv_dtype = kv_dtype
+        self.register_buffer("k_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
+        self.register_buffer("v_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
+        self.register_buffer("positions", torch.zeros(batch_size, dtype=torch.int64, device=dev), persistent=False)
+        # Rotary angle of each stream's current position, kept in float64 and wrapped to
+        # [0, 2π) every step: exact however long the stream (cf. rope_cis).
+        self.register_buffer("angles", torch.zeros(batch_size, hd // 2, dtype=torch.float64, device=dev), persistent=False)
+        self.register_buffer("attn_bias", torch.zeros(batch_size, 1, 1, context, device=dev, dtype=kv_dtype), persistent=False)
+        self._ones = torch.ones(batch_size, hd // 2, device=dev)
+        self.sync_weights()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @torch.no_grad()
+    def sync_weights(self) -> None:
+        """(Re)copies the weights of the wrapped :class:`ORMNet` into the step's layout.
+
+        The input normalisation is folded into the embedding (W·diag(s), b − W·diag(s)·o),
+        and the decoder's output scaling into one multiply; embedding and decoder stay in
+        float32 whatever ``precision`` (they are small).
+        """
+        net, p, mk = self.net, self.precision, self._mkldnn
+        norm = net.normalizer
+        w = net.embed.weight.float() * norm.scale
+        self._embed = _Linear(w, net.embed.bias.float() - w @ norm.offset, "fp32", False)
+        self._layers = [
+            (_ln(blk.ln1), _lin(blk.qkv, p, mk), _lin(blk.proj, p, mk), _ln(blk.ln2), _lin(blk.fc1, p, mk), _lin(blk.fc2, p, mk))
+            for blk in net.blocks
+        ]
+        self._ln_f = _ln(net.ln_f)
+        self._dec1 = _lin(net.decoder[0], "fp32", False)
+        self._dec2 = _lin(net.decoder[2], "fp32", False)
+        cfg = self.config
+        self._out_scale = 1.0 / torch.tensor(cfg.target_pose_scale + cfg.target_size_scale, device=w.device)
+        self._inv_freq = net.inv_freq
+
+    @torch.inference_mode()
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Starts new episodes: all streams (``mask`` None) or those where ``mask`` (B,) is True."""
+        if mask is None:
+            self._t = 0  # global step counter: slot = _t % context for every stream
+            self._since_partial = None  # None: no partial reset in the last `context` steps
+            self.positions.zero_()
+            self.angles.zero_()
+            self.attn_bias.zero_()
+            return
+        mask = mask.reshape(-1).to(device=self.positions.device, dtype=torch.bool)
+        if mask.shape[0] != self.batch_size:
+            raise ValueError(f"reset mask must have {self.batch_size} entries (one per stream), got shape {tuple(mask.shape)}")
+        self.positions.masked_fill_(mask, 0)
+        self.angles.masked_fill_(mask.unsqueeze(-1), 0.0)
+        self.attn_bias.masked_fill_(mask.view(-1, 1, 1, 1), -math.inf)
+        self._since_partial = 0
+
+    # ------------------------------------------------------------------ step
+    def step(self, *channels: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """One step for every stream: channels (B, d_c) → the six ORM outputs with batch (B,)."""
+        cfg, B = self.config, self.batch_size
+        if len(channels) != len(cfg.channels):
+            raise ValueError(f"expected {len(cfg.channels)} input channels {cfg.channels}, got {len(channels)}")
+        for name, c in zip(cfg.channels, channels):
+            if c.shape != (B, CHANNEL_DIMS[name]):
+                raise ValueError(f"streaming input '{name}' must be shaped ({B}, {CHANNEL_DIMS[name]}), got {tuple(c.shape)}")
+        if self.num_threads is None:
+            return self._step(channels)
+        prev = torch.get_num_threads()
+        torch.set_num_threads(self.num_threads)
+        try:
+            return self._step(channels)
+        finally:
+            torch.set_num_threads(prev)
+
+    @torch.inference_mode()
+    def _step(self, channels: Sequence[torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        cfg, B = self.config, self.batch_size
+        d, H, hd, C = cfg.d_model, cfg.n_heads, cfg.head_dim, self.context
+        slot = self._t % C
+        n = min(self._t + 1, C)
+        if self._since_partial is not None:
+            self.attn_bias[:, :, :, slot] = 0.0  # this step's entry is valid for every stream
+            attn_mask = self.attn_bias[:, :, :, :n]
+        else:
+            attn_mask = None
+        # (B, 1, 1, hd/2): broadcast over (q | k) and heads.
+        cis = torch.polar(self._ones, self.angles.to(torch.float32)).view(B, 1, 1, hd // 2)
+        x = torch.cat([c.to(torch.float32) for c in channels], dim=-1) if len(channels) > 1 else channels[0].float()
+        h = self._embed(x)
+        kc, vc = self.k_cache, self.v_cache
+        for l, (ln1, qkv_lin, proj, ln2, fc1, fc2) in enumerate(self._layers):
+            qkv = qkv_lin(F.layer_norm(h, (d,), *ln1))
+            qk = torch.view_as_real(torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)) * cis)
+            kc[l, :, :, slot] = qk[:, 1].view(B, H, hd)
+            vc[l, :, :, slot] = qkv[:, 2 * d:].view(B, H, hd)
+            q = qk[:, 0].view(B, H, 1, hd).to(kc.dtype)
+            a = F.scaled_dot_product_attention(q, kc[l, :, :, :n], vc[l, :, :, :n], attn_mask=attn_mask)
+            h = proj(a.view(B, d)).add_(h)
+            h = fc2(F.gelu(fc1(F.layer_norm(h, (d,), *ln2)), approximate="tanh")).add_(h)
+        u = F.gelu(self._dec1(F.layer_norm(h, (d,), *self._ln_f)), approximate="tanh")
+        raw = self._dec2(u).view(B, cfg.n_slots, N_TARGETS)
+        phys = raw[..., 2:] * self._out_scale  # (B, N, 5): x, y, yaw, w, l
+        phys[..., 2] = wrap_angle(phys[..., 2])
+
+        self.positions += 1
+        self.angles.add_(self._inv_freq).remainder_(_TWO_PI)
+        self._t += 1
+        if self._since_partial is not None:
+            self._since_partial += 1
+            if self._since_partial >= C:  # every reset stream has refilled its window
+                self._since_partial = None
+                self.attn_bias.zero_()
+        return raw[..., 0], raw[..., 1], phys[..., :3], phys[..., 3:], raw[..., 2:5], raw[..., 5:]
+
+    @torch.inference_mode()
+    def prefill(self, *channels: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Consumes a whole history at once (one batched forward instead of T steps).
+
+        Only right after :meth:`reset` with no mask. Channels (B, T, d_c); returns the
+        outputs of every step with batch (B, T), as :meth:`ORMNet.forward` does, and leaves
+        the cache as if the T steps had been streamed.
+        """
+        if self._t != 0 or self._since_partial is not None:
+            raise ValueError("prefill needs a fresh state: call reset() (all streams) first")
+        B, C = self.batch_size, self.context
+        for name, c in zip(self.config.channels, channels):
+            if c.dim() != 3 or c.shape[0] != B:
+                raise ValueError(f"prefill input '{name}' must be shaped ({B}, T, d), got {tuple(c.shape)}")
+        if C != self.config.context:
+            raise ValueError(f"prefill needs context == the model's context ({self.config.context}), got {C}")
+        T = channels[0].shape[1]
+        kv: list = []
+        was_training = self.net.training
+        self.net.eval()  # streaming has eval semantics (no dropout)
+        try:
+            out = self.net._trunk(self.net.normalizer(*channels), kv)
+        finally:
+            self.net.train(was_training)
+        keep = min(T, C)
+        slots = torch.arange(T - keep, T, device=self.k_cache.device) % C
+        for l, (k, v) in enumerate(kv):
+            self.k_cache[l][:, :, slots] = k[:, :, T - keep:].to(self.kv_dtype)
+            self.v_cache[l][:, :, slots] = v[:, :, T - keep:].to(self.kv_dtype)
+        self.positions.fill_(T)
+        self.angles.copy_(torch.remainder(T * self._inv_freq, _TWO_PI).expand_as(self.angles))
+        self._t = T
+        return out
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_size != torch.Size([self.batch_size]):
+            raise ValueError(f"StreamingORM expects a TensorDict of batch [{self.batch_size}], got {list(tensordict.batch_size)}")
+        if self.reset_key is not None:
+            flag = tensordict.get(self.reset_key, None)
+            if flag is not None:
+                self.reset(flag)
+        outs = self.step(*(tensordict.get(k) for k in self.in_keys))
+        for key, value in zip(self.out_keys, outs):
+            tensordict.set(key, value)
+        return tensordict

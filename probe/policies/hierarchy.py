@@ -1,0 +1,165 @@
+"""The hierarchy: π_nav's 25 Hz commands drive the frozen π_loc at 50 Hz.
+
+:class:`NavigationEnv` is a TorchRL ``EnvBase`` whose action is the velocity command
+(vx, vy, ω) ∈ [-0.4, 0.4]³. Each of its steps runs ``decimation`` (2) steps of the 50 Hz
+:class:`~probe.envs.ProbeEnv` underneath, with π_loc turning the command into joint targets.
+Everything the low level saw at full rate stays in the output under ``low_level`` (batch
+``[B, decimation]``), so the data layer can record proprioception at 50 Hz or 25 Hz.
+
+Observation ``nav_obs`` (8) per 25 Hz step, the authors' layout and scaling (GUIDE §2):
+[x / 4, y, yaw / π, 2.5 ẋ, 2.5 ẏ, 2.5 · previous command (vx, vy, ω)].
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+__all__ = ["NavigationEnv", "NAV_OBS_DIM", "LOW_LEVEL_KEYS", "nav_observation"]
+
+NAV_OBS_DIM = 8
+COMMAND_LIMIT = 0.4
+# What the data layer needs from every 50 Hz step.
+LOW_LEVEL_KEYS = ("joint_pos", "joint_vel", "joint_torque", "pose", "planar_vel", "command",
+                  ("obstacles", "present"), ("obstacles", "static"), ("obstacles", "pose"), ("obstacles", "size"),
+                  ("obstacles", "touched"), "physics_blowup")
+
+
+def nav_observation(pose: torch.Tensor, planar_vel: torch.Tensor, prev_command: torch.Tensor) -> torch.Tensor:
+    """π_nav's per-step input (..., 8) from pose (..., 3), planar velocity (..., 3, world frame) and the
+    previous command (..., 3): [x/4, y, yaw/π, 2.5 ẋ, 2.5 ẏ, 2.5 vx_prev, 2.5 vy_prev, 2.5 ω_prev]."""
+    return torch.cat([pose[..., :1] * 0.25, pose[..., 1:2], pose[..., 2:3] / math.pi, 2.5 * planar_vel[..., :2],
+                      2.5 * prev_command], -1)
+
+
+class NavigationEnv(EnvBase):
+    """25 Hz navigation over a frozen low-level policy.
+
+    Args:
+        base: the 50 Hz env, a ``TransformedEnv`` of a navigation :class:`~probe.envs.ProbeEnv`
+            with π_loc's transforms.
+        loc_policy: π_loc (``td -> td`` writing ``action``); run deterministically, without grad.
+        decimation: low-level steps per navigation step (2: 50 Hz under 25 Hz).
+    """
+
+    def __init__(self, base, loc_policy, decimation: int = 2):
+        super().__init__(device=base.device, batch_size=base.batch_size)
+        if decimation < 1:
+            raise ValueError(f"decimation must be >= 1, got {decimation}")
+        self.base = base
+        self.loc_policy = loc_policy
+        for p in getattr(loc_policy, "parameters", lambda: [])():
+            p.requires_grad_(False)
+        self.decimation = decimation
+        self.dt = base.base_env.dt * decimation
+        b = self.batch_size[0]
+        self._inner: TensorDictBase | None = None
+        self._prev_command = torch.zeros(b, 3)
+        base_obs = base.observation_spec
+        obs = Composite(
+            nav_obs=Unbounded(shape=(b, NAV_OBS_DIM)),
+            pose=base_obs["pose"].clone(), planar_vel=base_obs["planar_vel"].clone(),
+            elapsed=base_obs["elapsed"].clone(), success=base_obs["success"].clone(),
+            physics_blowup=base_obs["physics_blowup"].clone(), obstacles=base_obs["obstacles"].clone(),
+            reward_terms=base_obs["reward_terms"].clone(),
+            low_level=Composite({self._flat(k): self._ll_spec(base_obs, k) for k in LOW_LEVEL_KEYS},
+                                shape=(b, decimation)),
+            shape=(b,),
+        )
+        self.observation_spec = obs
+        self.action_spec = Composite(command=Bounded(-COMMAND_LIMIT, COMMAND_LIMIT, shape=(b, 3)), shape=(b,))
+        self.reward_spec = Unbounded(shape=(b, 1))
+        self.done_spec = base.output_spec["full_done_spec"].clone()
+
+    @staticmethod
+    def _flat(key) -> str:
+        return key if isinstance(key, str) else "_".join(key)
+
+    def _ll_spec(self, base_obs, key):
+        spec = base_obs[key]
+        b = self.batch_size[0]
+        return spec.__class__(**{**_spec_kwargs(spec), "shape": (b, self.decimation, *spec.shape[1:])})
+
+    def _set_seed(self, seed):
+        self.base.set_seed(seed)
+        return seed
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(-1)
+            inner = self._inner.clone(False) if self._inner is not None else TensorDict(batch_size=self.batch_size)
+            inner.set("_reset", mask.unsqueeze(-1))
+            out = self.base.reset(inner)
+        else:
+            mask = torch.ones(self.batch_size[0], dtype=torch.bool)
+            out = self.base.reset()
+        self._prev_command = torch.where(mask[:, None], torch.zeros(3), self._prev_command)
+        self._inner = out.exclude("_reset")
+        return self._output(self._inner, low=None)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        command = tensordict["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
+        inner = self._inner
+        steps, reward = [], None
+        ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(self.decimation):
+                inner.set("command", command)
+                inner = self.loc_policy(inner)
+                nxt = self.base.step(inner)["next"]
+                r = nxt["reward"]
+                # Steps after an episode ended inside this navigation step do not count.
+                r = torch.where(ended, torch.zeros_like(r), r)
+                reward = r if reward is None else reward + r
+                first_end = nxt["done"] & ~ended
+                if steps:
+                    # Keep the ending step's observation for envs that ended at an earlier substep.
+                    nxt = _where(ended, steps[-1], nxt)
+                ended = ended | first_end
+                steps.append(nxt)
+                inner = nxt
+        self._inner = inner
+        self._prev_command = command
+        low = torch.stack([s.select(*LOW_LEVEL_KEYS) for s in steps], dim=1)
+        out = self._output(inner, low)
+        out.set("reward", reward)
+        out.set("done", ended)
+        out.set("terminated", inner["terminated"])
+        out.set("truncated", inner["truncated"])
+        return out
+
+    def _output(self, inner: TensorDictBase, low: TensorDictBase | None) -> TensorDictBase:
+        out = inner.select("pose", "planar_vel", "elapsed", "success", "physics_blowup", "obstacles", "reward_terms",
+                           "done", "terminated", "truncated", strict=False)
+        out.set("nav_obs", nav_observation(inner["pose"], inner["planar_vel"], self._prev_command))
+        if low is None:
+            low = torch.stack([inner.select(*LOW_LEVEL_KEYS)] * self.decimation, dim=1)
+        out.set("low_level", TensorDict({self._flat(k): low[k] for k in LOW_LEVEL_KEYS},
+                                        batch_size=(self.batch_size[0], self.decimation)))
+        return out
+
+
+def _where(cond, a: TensorDictBase, b: TensorDictBase) -> TensorDictBase:
+    """Per env (cond (B, 1)), the entries of ``a`` where cond else ``b``."""
+    out = b.clone(False)
+    for key in b.keys(include_nested=True, leaves_only=True):
+        if key in a.keys(include_nested=True, leaves_only=True):
+            va, vb = a[key], b[key]
+            c = cond.reshape(cond.shape[0], *([1] * (vb.ndim - 1)))
+            out.set(key, torch.where(c, va, vb))
+    return out
+
+
+def _spec_kwargs(spec) -> dict:
+    from torchrl.data import Bounded as _B, Categorical as _C
+
+    if isinstance(spec, _C):
+        return {"n": spec.space.n, "dtype": spec.dtype}
+    if isinstance(spec, _B):
+        return {"low": spec.space.low.flatten()[0].item(), "high": spec.space.high.flatten()[0].item(), "dtype": spec.dtype}
+    return {"dtype": spec.dtype}

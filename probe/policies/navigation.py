@@ -1,0 +1,175 @@
+"""π_nav: the blind navigation policy (PPO) on a 30 s history of its own motion.
+
+The authors flattened 750 steps of the 8-d navigation observation into a 6000-input MLP. PROBE
+keeps the same 30 s window but reads it strided: the newest step and every ``stride``-th step
+before it (75 steps at stride 10, 0.4 s apart; 600 inputs). Pushing a box or stopping against a
+static one changes the robot's motion over seconds, not within 40 ms, so the stride loses little
+and makes the network (and every stored frame) 10× smaller, which is what lets it train on a CPU.
+
+The critic is privileged: it also reads the boxes' ground truth (present, static, pose, size,
+touched), which the actor never sees — the deployed policy stays blind.
+
+Keys: ``nav_obs`` (8) from :class:`~probe.policies.hierarchy.NavigationEnv`; ``nav_history``
+(75 · 8) from :class:`StridedHistory`; ``nav_critic_obs`` (600 + 8 S); action ``command`` (3) in
+[-0.4, 0.4] (TanhNormal).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Compose, Transform
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+from probe.policies.hierarchy import COMMAND_LIMIT, NAV_OBS_DIM
+
+__all__ = ["NavPolicyConfig", "StridedHistory", "NavCriticInputs", "nav_transforms", "NavPolicy", "load_navigation_policy"]
+
+
+@dataclass
+class NavPolicyConfig:
+    history_steps: int = 750  # 30 s at 25 Hz (the paper's H)
+    stride: int = 10
+    actor_hidden: list[int] = field(default_factory=lambda: [256, 128])
+    critic_hidden: list[int] = field(default_factory=lambda: [256, 128])
+    init_log_std: float = -0.5
+
+    @property
+    def n_taps(self) -> int:
+        return (self.history_steps - 1) // self.stride + 1
+
+
+class StridedHistory(Transform):
+    """Keeps the last ``length`` values of ``in_key`` (B, D) in a ring buffer and writes the newest
+    and every ``stride``-th older one, oldest first, flattened: ``out_key`` (B, taps · D).
+    Steps before the episode's start are zeros."""
+
+    def __init__(self, in_key="nav_obs", out_key="nav_history", length=750, stride=10, dim=NAV_OBS_DIM):
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        self.length, self.stride, self.dim = length, stride, dim
+        self.taps = (length - 1) // stride + 1
+        self._buf = None
+        self._ptr = 0
+
+    def _ensure(self, value):
+        if self._buf is None or self._buf.shape[0] != value.shape[0]:
+            self._buf = torch.zeros(value.shape[0], self.length, self.dim, dtype=value.dtype)
+            self._ptr = 0
+
+    def _read(self):
+        # Oldest first: ptr - (taps - 1) * stride, ..., ptr - stride, ptr.
+        idx = (self._ptr - self.stride * torch.arange(self.taps - 1, -1, -1)) % self.length
+        return self._buf[:, idx].flatten(1)
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        value = td[self.in_keys[0]]
+        self._ensure(value)
+        self._ptr = (self._ptr + 1) % self.length
+        self._buf[:, self._ptr] = value
+        td.set(self.out_keys[0], self._read())
+        return td
+
+    def _reset(self, tensordict, tensordict_reset):
+        value = tensordict_reset[self.in_keys[0]]
+        self._ensure(value)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(-1)
+        else:
+            mask = torch.ones(value.shape[0], dtype=torch.bool)
+        self._buf[mask] = 0.0
+        self._buf[mask, self._ptr] = value[mask]
+        tensordict_reset.set(self.out_keys[0], self._read())
+        return tensordict_reset
+
+    def transform_observation_spec(self, spec: Composite) -> Composite:
+        spec[self.out_keys[0]] = Unbounded(shape=(*spec.shape, self.taps * self.dim), device=spec.device)
+        return spec
+
+
+class NavCriticInputs(Transform):
+    """``nav_critic_obs`` = [nav_history, boxes' present, static, x/4, y, yaw/π, w, l/1.7, touched] (privileged)."""
+
+    def __init__(self):
+        super().__init__(in_keys=[], out_keys=["nav_critic_obs"])
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        ob = td["obstacles"]
+        pose = ob["pose"]
+        scaled = torch.stack([pose[..., 0] * 0.25, pose[..., 1], pose[..., 2] / torch.pi], -1)
+        size = ob["size"] * torch.tensor([1.0, 1 / 1.7])
+        boxes = torch.cat([ob["present"].float()[..., None], ob["static"].float()[..., None], scaled, size,
+                           ob["touched"].float()[..., None]], -1)
+        td.set("nav_critic_obs", torch.cat([td["nav_history"], boxes.flatten(-2)], -1))
+        return td
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, spec: Composite) -> Composite:
+        s = spec["obstacles", "pose"].shape[-2]
+        dim = spec["nav_history"].shape[-1] + 8 * s
+        spec["nav_critic_obs"] = Unbounded(shape=(*spec.shape, dim), device=spec.device)
+        return spec
+
+
+def nav_transforms(cfg: NavPolicyConfig) -> Compose:
+    return Compose(StridedHistory(length=cfg.history_steps, stride=cfg.stride), NavCriticInputs())
+
+
+class NavPolicy(nn.Module):
+    """π_nav's actor (TanhNormal in [-0.4, 0.4]³) and privileged critic.
+
+    >>> from tensordict import TensorDict
+    >>> policy = NavPolicy(NavPolicyConfig(actor_hidden=[16], critic_hidden=[16]), n_slots=3)
+    >>> td = TensorDict({"nav_history": torch.zeros(2, 600)}, [2])
+    >>> policy.actor(td)["command"].abs().max() <= 0.4
+    tensor(True)
+    """
+
+    def __init__(self, cfg: NavPolicyConfig = NavPolicyConfig(), n_slots: int = 3):
+        super().__init__()
+        self.config, self.n_slots = cfg, n_slots
+        inputs = cfg.n_taps * NAV_OBS_DIM
+        self.actor_net = MLP(in_features=inputs, out_features=3, num_cells=cfg.actor_hidden, activation_class=nn.ELU)
+        last = [m for m in self.actor_net.modules() if isinstance(m, nn.Linear)][-1]
+        nn.init.uniform_(last.weight, -1e-3, 1e-3)
+        nn.init.zeros_(last.bias)
+        self.scale_net = AddStateIndependentNormalScale(3, init_value=cfg.init_log_std)
+        self.critic_net = MLP(in_features=inputs + 8 * n_slots, out_features=1, num_cells=cfg.critic_hidden,
+                              activation_class=nn.ELU)
+        mean = TensorDictModule(self.actor_net, in_keys=["nav_history"], out_keys=["nav_mean"])
+        scale = TensorDictModule(self.scale_net, in_keys=["nav_mean"], out_keys=["loc", "scale"])
+        self.actor = ProbabilisticActor(
+            TensorDictSequential(mean, scale), in_keys=["loc", "scale"], out_keys=["command"],
+            distribution_class=TanhNormal, distribution_kwargs={"low": -COMMAND_LIMIT, "high": COMMAND_LIMIT},
+            return_log_prob=True,
+        )
+        self.critic = ValueOperator(self.critic_net, in_keys=["nav_critic_obs"])
+
+    def config_dict(self) -> dict:
+        return {**asdict(self.config), "n_slots": self.n_slots}
+
+
+def load_navigation_policy(path: str) -> tuple[NavPolicy, dict]:
+    """Loads a shipped (``navigation``) or training (``navigation_train``) π_nav checkpoint."""
+    from probe.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        ck = load_checkpoint(path, "navigation")
+    except CheckpointError as e:
+        if "expected 'navigation'" not in str(e):
+            raise
+        ck = load_checkpoint(path, "navigation_train")
+    arch = dict(ck["config"]["policy"])
+    n_slots = arch.pop("n_slots", 3)
+    try:
+        policy = NavPolicy(NavPolicyConfig(**arch), n_slots=n_slots)
+        policy.load_state_dict(ck["state"]["policy"])
+    except (TypeError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: weights or config do not match NavPolicy ({e})") from None
+    policy.eval()
+    return policy, ck.get("meta", {})

@@ -1,0 +1,144 @@
+"""The PPO training loop shared by the π_loc and π_nav recipes.
+
+One loop: a TorchRL ``Collector`` fills a batch, ``GAE`` writes advantages, :class:`PPOUpdater`
+runs the epochs; every ``checkpoint_every`` iterations the networks, optimiser, learning rate,
+counters and every RNG are written atomically to ``output_dir/checkpoint.pt``; a resumed run
+continues from there (its episodes restart from fresh resets). Scalars go to a CSV logger
+(TensorBoard as well when installed); a tqdm bar shows progress.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import time
+from typing import Callable
+
+import torch
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+from torchrl.record.loggers import CSVLogger
+from tqdm import tqdm
+
+from probe.checkpoint import load_checkpoint, save_checkpoint
+from probe.policies.ppo import PPOConfig, PPOUpdater
+from probe.seeding import rng_state, set_rng_state
+
+__all__ = ["train_ppo", "git_commit"]
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=os.path.dirname(__file__)).stdout.strip()
+    except Exception:  # noqa: BLE001 - not a git checkout
+        return "unknown"
+
+
+def _env_rng_state(probe_env) -> dict:
+    return {"scenes": [rs.get_state() for rs in probe_env.random_states], "rng": probe_env.rng.bit_generator.state}
+
+
+def _set_env_rng_state(probe_env, state: dict) -> None:
+    for rs, s in zip(probe_env.random_states, state["scenes"]):
+        rs.set_state(s)
+    probe_env.rng.bit_generator.state = state["rng"]
+
+
+def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Module, cfg: PPOConfig, num_envs: int,
+              output_dir: str, kind: str, arch_config: dict, manifest: dict, resume: bool, checkpoint_every: int,
+              extra_loss: Callable | None = None, batch_log: Callable | None = None, desc: str = "train") -> dict:
+    """Trains ``actor``/``critic`` with PPO on ``env``; returns the final counters.
+
+    Args:
+        env: the TorchRL env the collector steps (transforms included).
+        probe_env: the :class:`~probe.envs.ProbeEnv` underneath (its RNGs are checkpointed).
+        collect_policy: what runs in the env (may include modules before ``actor``).
+        networks: the module holding every trained parameter (saved as ``state["policy"]``).
+        arch_config: architecture checked on resume (``{"policy": ...}``).
+        extra_loss: ``minibatch -> loss`` added to PPO's (π_loc's student regression).
+        batch_log: ``batch -> {name: float}`` logged every 5 iterations.
+    """
+    os.makedirs(output_dir, exist_ok=True)
+    ckpt_path = os.path.join(output_dir, "checkpoint.pt")
+    optim = torch.optim.Adam(networks.parameters(), lr=cfg.lr)
+    iteration, frames, wall, lr = 0, 0, 0.0, cfg.lr
+    if resume and os.path.exists(ckpt_path):
+        ck = load_checkpoint(ckpt_path, f"{kind}_train", arch_config)
+        networks.load_state_dict(ck["state"]["policy"])
+        optim.load_state_dict(ck["state"]["optim"])
+        iteration, frames, wall, lr = (ck["meta"][k] for k in ("iteration", "frames", "wall_s", "lr"))
+        set_rng_state(ck["state"]["rng"])
+        _set_env_rng_state(probe_env, ck["state"]["env_rng"])
+        print(f"resumed from {ckpt_path} at iteration {iteration} ({frames} frames)")
+    elif resume:
+        print(f"resume=true but {ckpt_path} does not exist: starting from scratch")
+    gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, average_gae=False)
+    loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
+                          critic_coeff=cfg.critic_coeff, loss_critic_type="l2", normalize_advantage=True)
+    frames_per_batch = cfg.steps_per_env * num_envs
+    collector = Collector(env, collect_policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                          auto_register_policy_transforms=False)
+    updater = PPOUpdater(loss_fn, optim, networks.parameters(), cfg, frames_per_batch, extra_loss=extra_loss)
+    updater.set_lr(lr)
+    loggers = [CSVLogger(exp_name="log", log_dir=output_dir)]
+    try:
+        from torchrl.record.loggers import TensorboardLogger
+
+        loggers.append(TensorboardLogger(exp_name="tb", log_dir=output_dir))
+    except Exception:  # noqa: BLE001 - tensorboard is optional
+        pass
+    manifest = {**manifest, "git_commit": git_commit()}
+    max_iters = math.ceil(cfg.total_frames / frames_per_batch)
+    bar = tqdm(total=max_iters, initial=iteration, desc=desc, dynamic_ncols=True)
+    t_start = time.time() - wall
+
+    def checkpoint():
+        meta = {"iteration": iteration, "frames": frames, "wall_s": time.time() - t_start, "lr": updater.lr, **manifest}
+        state = {"policy": networks.state_dict(), "optim": optim.state_dict(), "rng": rng_state(),
+                 "env_rng": _env_rng_state(probe_env)}
+        save_checkpoint(ckpt_path, f"{kind}_train", arch_config, state, meta)
+
+    t_prev = time.time()
+    for data in collector:
+        if iteration >= max_iters or (time.time() - t_start) / 60 > cfg.max_wall_minutes:
+            break
+        with torch.no_grad():
+            gae(data)
+        stats = updater.update(data.reshape(-1))
+        collector.update_policy_weights_()
+        iteration += 1
+        frames += frames_per_batch
+        if iteration % 5 == 0 or iteration == 1:
+            nxt = data["next"]
+            log = dict(stats)
+            ends = nxt["done"].sum()
+            log.update({"episodes": float(ends), "terminated_share": float(nxt["terminated"].sum() / ends.clamp(min=1)),
+                        "reward": float(nxt["reward"].mean()), "lr": updater.lr, "frames": frames,
+                        "fps": frames_per_batch / max(1e-6, time.time() - t_prev),
+                        "wall_min": (time.time() - t_start) / 60, "physics_blowups": float(probe_env.blowup_count)})
+            if "reward_terms" in nxt.keys():
+                for k in nxt["reward_terms"].keys():
+                    log[f"reward/{k}"] = float(nxt["reward_terms", k].mean())
+            if batch_log is not None:
+                log.update(batch_log(data))
+            for lg in loggers:
+                for k, v in log.items():
+                    lg.log_scalar(k, v, step=frames)
+            bar.set_postfix({k: f"{log[k]:.3g}" for k in list(batch_log(data))[:3]} if batch_log else {},
+                            kl=f"{log['kl']:.3f}", lr=f"{updater.lr:.1e}")
+        bar.update(1)
+        t_prev = time.time()
+        if iteration % checkpoint_every == 0:
+            checkpoint()
+    checkpoint()
+    collector.shutdown()
+    bar.close()
+    final = {"iteration": iteration, "frames": frames, "wall_s": time.time() - t_start}
+    with open(os.path.join(output_dir, "train_summary.json"), "w") as f:
+        json.dump(final, f, indent=2)
+    print(f"trained {iteration} iterations, {frames} frames in {final['wall_s'] / 60:.1f} min; checkpoint {ckpt_path}")
+    return final

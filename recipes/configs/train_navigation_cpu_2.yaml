@@ -1,0 +1,19 @@
+# probe run train_navigation --config train_navigation_cpu_2
+# π_nav policy 2 of 3 (paper §IV-B: different seeds and reward combinations).
+output_dir: outputs/train_navigation_cpu_2
+seed: 2
+policy_id: nav2
+loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
+env:
+  task: navigation
+  num_envs: 64
+  difficulty: [easy, medium, hard]
+  time_limit: 60.0
+  reward_scales: {goal: 10.0, timeout: -1.0, distance: -0.03, time: -0.01, side_limits: -0.05, heading: 0.0}
+ppo:
+  steps_per_env: 32
+  total_frames: 8000000
+  max_wall_minutes: 85.0
+  entropy_coeff: 0.01
+checkpoint_every: 25
+resume: false

@@ -1,0 +1,95 @@
+"""Recipe ``eval_navigation``: success, interaction and habits of the shipped π_nav policies.
+
+    probe run eval_navigation --config eval_navigation_cpu
+
+For each policy and difficulty, ``episodes`` fresh scenes (seeds disjoint from training) run to the
+goal or T_max. ``metrics.json`` maps each policy id to ``{easy, medium, hard}``, each with
+``success_rate`` (goal within T_max), ``interaction_rate`` (episodes touching at least one box),
+``mean_time_to_goal`` (s, successful episodes), ``fall_rate``, and ``left_pass_share``: the share
+of episodes that pass the first static box (the movable one when there is none) on its +y side,
+a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias).
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import torch
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from probe.envs.factory import EnvConfig
+from probe.policies.navigation import load_navigation_policy
+from recipes.train_navigation import build_navigation_env
+from probe.seeding import seed_everything
+
+
+@dataclass
+class Config:
+    output_dir: str = "outputs/eval_navigation"
+    seed: int = 2000  # disjoint from the training seeds
+    loc_checkpoint: str = "probe/checkpoints/locomotion/pi_loc.pt"
+    policies: dict[str, str] = field(default_factory=lambda: {
+        "nav1": "probe/checkpoints/navigation/nav1.pt", "nav2": "probe/checkpoints/navigation/nav2.pt",
+        "nav3": "probe/checkpoints/navigation/nav3.pt"})
+    difficulties: list[str] = field(default_factory=lambda: ["easy", "medium", "hard"])
+    episodes: int = 200
+    time_limit: float = 60.0
+    nthread: int = 2
+
+
+def evaluate(env, actor, max_steps: int, dt: float) -> dict:
+    """Runs every env of the batch once, in lockstep, to its first end; per-episode statistics."""
+    b = env.batch_size[0]
+    active = torch.ones(b, dtype=torch.bool)
+    success = torch.zeros(b, dtype=torch.bool)
+    fell = torch.zeros(b, dtype=torch.bool)
+    touched = torch.zeros(b, dtype=torch.bool)
+    t_goal = torch.full((b,), float("nan"))
+    side = torch.full((b,), float("nan"))
+    td = env.reset()
+    ob = td["obstacles"]
+    present, static = ob["present"], ob["static"]
+    # Reference box: the first static box present, else the movable one.
+    ref = torch.where((present & static).any(-1), (present & static).float().argmax(-1), present.float().argmax(-1))
+    ref_xy = ob["pose"][torch.arange(b), ref, :2]
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for step in range(max_steps):
+            td = env.step(actor(td))
+            nxt = td["next"]
+            done = nxt["done"].squeeze(-1) & active
+            touched |= active & nxt["obstacles", "touched"].any(-1)
+            passing = active & torch.isnan(side) & (nxt["pose"][:, 0] > ref_xy[:, 0])
+            side = torch.where(passing, (nxt["pose"][:, 1] > ref_xy[:, 1]).float(), side)
+            success |= done & nxt["success"].squeeze(-1)
+            fell |= done & nxt["terminated"].squeeze(-1) & ~nxt["success"].squeeze(-1)
+            t_goal = torch.where(done & nxt["success"].squeeze(-1), torch.full_like(t_goal, (step + 1) * dt), t_goal)
+            active &= ~done
+            if not active.any():
+                break
+            td = nxt
+    ok = success.float()
+    return {"success_rate": float(ok.mean()), "interaction_rate": float(touched.float().mean()),
+            "mean_time_to_goal": float(t_goal[success].mean()) if success.any() else None,
+            "fall_rate": float(fell.float().mean()),
+            "left_pass_share": float(side[~torch.isnan(side)].mean()) if (~torch.isnan(side)).any() else None,
+            "episodes": b}
+
+
+def main(cfg: Config) -> None:
+    seed_everything(cfg.seed)
+    torch.set_num_threads(1)
+    results = {}
+    for k, (pid, path) in enumerate(cfg.policies.items()):
+        policy, meta = load_navigation_policy(path)
+        results[pid] = {}
+        for j, diff in enumerate(cfg.difficulties):
+            env_cfg = EnvConfig(task="navigation", num_envs=cfg.episodes, nthread=cfg.nthread, difficulty=[diff],
+                                time_limit=cfg.time_limit)
+            env, _, _ = build_navigation_env(env_cfg, cfg.loc_checkpoint, policy.config, cfg.seed + 10 * j)
+            dt = env.base_env.dt
+            results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt)
+            print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
+    os.makedirs(cfg.output_dir, exist_ok=True)
+    with open(os.path.join(cfg.output_dir, "metrics.json"), "w") as f:
+        json.dump(results, f, indent=2)

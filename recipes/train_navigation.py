@@ -1,0 +1,70 @@
+"""Recipe ``train_navigation``: PPO for π_nav over the frozen π_loc (25 Hz over 50 Hz).
+
+    probe run train_navigation --config train_navigation_cpu_1
+
+The env is :class:`~probe.policies.hierarchy.NavigationEnv` on Easy/Medium/Hard corridors, π_nav
+reads the strided 30 s history (:mod:`probe.policies.navigation`) and the critic the boxes' ground
+truth. The paper's M = 3 policies differ in seed and reward combination: one config each.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+
+from probe.envs.factory import EnvConfig, build_env
+from probe.policies.hierarchy import NavigationEnv
+from probe.policies.locomotion import load_locomotion_policy, loc_transforms
+from probe.policies.navigation import NavPolicy, NavPolicyConfig, nav_transforms
+from probe.policies.ppo import PPOConfig
+from probe.policies.trainer import train_ppo
+from probe.seeding import seed_everything
+
+
+@dataclass
+class Config:
+    output_dir: str = "outputs/train_navigation"
+    seed: int = 0
+    policy_id: str = "nav1"
+    loc_checkpoint: str = "probe/checkpoints/locomotion/pi_loc.pt"
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(task="navigation", num_envs=64,
+                                                             difficulty=["easy", "medium", "hard"], time_limit=60.0))
+    policy: NavPolicyConfig = field(default_factory=NavPolicyConfig)
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(steps_per_env=32, entropy_coeff=0.01))
+    checkpoint_every: int = 25
+    resume: bool = False
+    torch_threads: int = 1
+
+
+def build_navigation_env(env_cfg: EnvConfig, loc_checkpoint: str, nav_cfg: NavPolicyConfig, seed: int):
+    """(TransformedEnv(NavigationEnv), the ProbeEnv underneath, π_loc) for a config."""
+    loc, _ = load_locomotion_policy(loc_checkpoint)
+    if loc.config.action_scale != env_cfg.action_scale:
+        raise ValueError(f"{loc_checkpoint}: π_loc was trained with action_scale {loc.config.action_scale}, "
+                         f"env.action_scale is {env_cfg.action_scale}")
+    probe_env = build_env(env_cfg, seed)
+    base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
+    return TransformedEnv(NavigationEnv(base, loc.policy), nav_transforms(nav_cfg)), probe_env, loc
+
+
+def navigation_stats(data: TensorDict) -> dict:
+    nxt = data["next"]
+    ends = nxt["done"].sum().clamp(min=1)
+    return {"success_rate": float(nxt["success"].sum() / ends), "x": float(nxt["pose"][..., 0].mean()),
+            "episodes_ended": float(nxt["done"].sum())}
+
+
+def main(cfg: Config) -> None:
+    torch.set_num_threads(cfg.torch_threads)
+    seed_everything(cfg.seed)
+    env, probe_env, _ = build_navigation_env(cfg.env, cfg.loc_checkpoint, cfg.policy, cfg.seed)
+    policy = NavPolicy(cfg.policy, n_slots=probe_env.n_slots)
+    train_ppo(env=env, probe_env=probe_env, collect_policy=policy.actor, actor=policy.actor, critic=policy.critic,
+              networks=policy, cfg=cfg.ppo, num_envs=cfg.env.num_envs, output_dir=cfg.output_dir, kind="navigation",
+              arch_config={"policy": policy.config_dict()},
+              manifest={"recipe": "train_navigation", "config": asdict(cfg), "seed": cfg.seed,
+                        "policy_id": cfg.policy_id},
+              resume=cfg.resume, checkpoint_every=cfg.checkpoint_every, batch_log=navigation_stats,
+              desc=f"train_navigation[{cfg.policy_id}]")
