@@ -5,7 +5,8 @@
 Two batches of 20 s episodes with the physics randomised as in training:
 1. tracking: flat ground, commands sampled in [-0.4, 0.4]^3 and resampled every 5 s;
    ``lin_vel_error`` = mean ||v_xy - v_cmd|| (m/s, trunk frame), ``yaw_rate_error`` = mean
-   |ω_z - ω_cmd| (rad/s) over the steps the robot is up; ``fall_rate`` = share of episodes that fall.
+   |ω_z - ω_cmd| (rad/s) over the steps the robot is up, and ``*_cycle`` the same errors of the
+   velocities averaged over each trot period (1/3 s); ``fall_rate`` = share of episodes that fall.
 2. pushing: a corridor with a 1.5 kg, friction-1.2 box straight ahead and a static box behind it,
    command 0.3 m/s forward; ``push_fall_rate`` = share of these episodes that fall, and
    ``push_reached_static`` the share in which the pushed box reached the static one.
@@ -71,17 +72,24 @@ def _push_scene(rs: np.random.RandomState) -> Scene:
         h=np.full(3, 0.4), mass=np.array([1.5, 1.0, 1.0]), friction=np.array([1.2, 1.2, 0.8]))
 
 
-def _run(env, controller, steps: int) -> dict:
-    """Steps B episodes in lockstep for ``steps`` control steps; robots that fall stay counted as fallen."""
+def _run(env, controller, steps: int, cycle: int) -> dict:
+    """Steps B episodes in lockstep for ``steps`` control steps; robots that fall stay counted as fallen.
+
+    Besides the per-step errors, velocities and commands are averaged over consecutive blocks of
+    ``cycle`` steps (one trot period): a trot's trunk velocity swings within every stride, and the
+    block errors measure tracking without that oscillation.
+    """
     b = env.batch_size[0]
     alive = torch.ones(b, dtype=torch.bool)
     lin_sum = torch.zeros(b)
     yaw_sum = torch.zeros(b)
     count = torch.zeros(b)
+    block_v, block_c = torch.zeros(b, 3), torch.zeros(b, 3)
+    block_lin, block_yaw, blocks = torch.zeros(b), torch.zeros(b), torch.zeros(b)
     static_touched = torch.zeros(b, dtype=torch.bool)
     td = env.reset()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(steps):
+        for step in range(steps):
             cmd = td["command"]
             td = env.step(controller(td))
             nxt = td["next"]
@@ -93,9 +101,19 @@ def _run(env, controller, steps: int) -> dict:
             count += live.float()
             if nxt["obstacles", "touched"].shape[-1] > 1:
                 static_touched |= nxt["obstacles", "touched"][:, 1]
+            block_v += torch.cat([nxt["base_lin_vel"][:, :2], nxt["base_ang_vel"][:, 2:3]], -1)
+            block_c += cmd
             alive = live
+            if (step + 1) % cycle == 0:
+                v, c = block_v / cycle, block_c / cycle
+                block_lin += torch.where(alive, (v[:, :2] - c[:, :2]).norm(dim=-1), 0.0)
+                block_yaw += torch.where(alive, (v[:, 2] - c[:, 2]).abs(), 0.0)
+                blocks += alive.float()
+                block_v.zero_()
+                block_c.zero_()
             td = nxt
     return {"lin": lin_sum.sum() / count.sum().clamp(min=1), "yaw": yaw_sum.sum() / count.sum().clamp(min=1),
+            "lin_cycle": block_lin.sum() / blocks.sum().clamp(min=1), "yaw_cycle": block_yaw.sum() / blocks.sum().clamp(min=1),
             "fell": ~alive, "static_touched": static_touched}
 
 
@@ -110,7 +128,8 @@ def main(cfg: Config) -> None:
     # 1. tracking on flat ground
     track = ProbeEnv(Locomotion(time_limit=cfg.episode_s + 1, gains=gains, dr=DomainRandomization()),
                      num_envs=cfg.episodes, seed=cfg.seed, nthread=cfg.nthread, action_scale=pcfg.action_scale)
-    tr = _run(wrap(track), controller, steps)
+    cycle = max(1, int(round(1.0 / (3.0 * 0.02))))  # one 3 Hz trot period in 50 Hz steps
+    tr = _run(wrap(track), controller, steps, cycle)
     # 2. pushing a heavy, high-friction box into a static one
     push_task = Locomotion(commands=CommandConfig(vx=(0.3, 0.3), vy=(0.0, 0.0), yaw_rate=(0.0, 0.0), zero_prob=0.0,
                                                   resample_s=1e9),
@@ -123,11 +142,13 @@ def main(cfg: Config) -> None:
         ep = push_task.sample_episode(rs)  # physics randomised as in training ...
         ep.scene = _push_scene(rs)  # ... in a hand-made push scene
         push.queue_episode(b, ep)
-    pr = _run(wrap(push), controller, steps)
+    pr = _run(wrap(push), controller, steps, cycle)
     metrics = {
         "controller": cfg.controller, "checkpoint": cfg.checkpoint, "episodes": cfg.episodes,
         "push_episodes": cfg.push_episodes, "episode_s": cfg.episode_s,
-        "lin_vel_error": float(tr["lin"]), "yaw_rate_error": float(tr["yaw"]), "fall_rate": float(tr["fell"].float().mean()),
+        "lin_vel_error": float(tr["lin"]), "yaw_rate_error": float(tr["yaw"]),
+        "lin_vel_error_cycle": float(tr["lin_cycle"]), "yaw_rate_error_cycle": float(tr["yaw_cycle"]),
+        "fall_rate": float(tr["fell"].float().mean()),
         "push_fall_rate": float(pr["fell"].float().mean()),
         "push_reached_static": float(pr["static_touched"].float().mean()),
         "eval_wall_s": time.time() - t0,

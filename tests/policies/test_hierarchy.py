@@ -1,0 +1,71 @@
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+
+from probe.envs import DomainRandomization, make_env
+from probe.policies.hierarchy import NavigationEnv, nav_observation
+from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig, loc_transforms
+
+
+class _CountingPolicy(torch.nn.Module):
+    """Stand-in π_loc: zero joint offsets, and it records the commands it was given."""
+
+    def __init__(self):
+        super().__init__()
+        self.commands = []
+
+    def forward(self, td):
+        self.commands.append(td["command"].clone())
+        td.set("action", torch.zeros(td.batch_size[0], 12))
+        return td
+
+
+def _env(b=2, decimation=2):
+    base = TransformedEnv(make_env("navigation", num_envs=b, difficulty="easy", seed=0,
+                                   dr=DomainRandomization(enabled=False)), loc_transforms(30))
+    low = _CountingPolicy()
+    return NavigationEnv(base, low, decimation=decimation), low
+
+
+def test_two_low_level_steps_per_nav_step_and_commands_clamped():
+    env, low = _env()
+    td = env.reset()
+    td["command"] = torch.tensor([[0.9, -0.9, 0.2], [0.1, 0.0, -1.0]])
+    out = env.step(td)["next"]
+    assert len(low.commands) == 2  # 50 Hz under 25 Hz
+    clamped = torch.tensor([[0.4, -0.4, 0.2], [0.1, 0.0, -0.4]])
+    assert all(torch.equal(c, clamped) for c in low.commands)
+    assert out["low_level", "joint_pos"].shape == (2, 2, 12)
+    assert torch.allclose(out["elapsed"], torch.full((2, 1), 0.04))
+    assert abs(env.dt - 0.04) < 1e-9
+    # The command reaches the 50 Hz env and comes back as the previous command in nav_obs.
+    assert torch.allclose(out["low_level", "command"][:, 1], clamped)
+    assert torch.allclose(out["nav_obs"][:, 5:], 2.5 * clamped)
+
+
+def test_reward_is_the_sum_of_the_low_level_rewards():
+    env, _ = _env(b=1)
+    td = env.reset()
+    td["command"] = torch.zeros(1, 3)
+    out = env.step(td)["next"]
+    # At the start pose: distance 3.4 m, time: two 0.02 s steps of the authors' per-second scales.
+    expected = 2 * 0.02 * (-0.03 * 3.4 - 0.01)
+    assert abs(float(out["reward"]) - expected) < 2e-3
+
+
+def test_nav_observation_scaling():
+    obs = nav_observation(torch.tensor([[2.0, 0.5, torch.pi / 2]]), torch.tensor([[0.2, -0.4, 0.0]]),
+                          torch.tensor([[0.4, 0.0, -0.4]]))
+    assert torch.allclose(obs, torch.tensor([[0.5, 0.5, 0.5, 0.5, -1.0, 1.0, 0.0, -1.0]]))
+
+
+def test_batched_hierarchy_with_the_real_policy_class():
+    env, _ = _env(b=3)
+    pol = LocoPolicy(LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16]))
+    env.loc_policy = pol.policy
+    td = env.reset()
+    for _ in range(3):
+        td["command"] = torch.full((3, 3), 0.2)
+        td = env.step(td)["next"]
+    assert td["low_level", "joint_torque"].shape == (3, 2, 12)
+    assert torch.isfinite(td["low_level", "joint_torque"]).all()

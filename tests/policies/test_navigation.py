@@ -1,0 +1,34 @@
+import torch
+from tensordict import TensorDict
+
+from probe.policies.navigation import NavPolicy, NavPolicyConfig, StridedHistory
+
+
+def test_strided_history_ring_buffer():
+    h = StridedHistory(length=7, stride=3, dim=1)  # taps at t, t-3, t-6
+    td = TensorDict({"nav_obs": torch.tensor([[1.0], [10.0]])}, [2])
+    out = h._reset(None, td.clone())
+    assert out["nav_history"].tolist() == [[0.0, 0.0, 1.0], [0.0, 0.0, 10.0]]
+    for v in range(2, 9):
+        out = h._call(TensorDict({"nav_obs": torch.tensor([[float(v)], [10.0 * v]])}, [2]))
+    # After values 1..8 the taps (oldest first) are 2, 5, 8.
+    assert out["nav_history"][0].tolist() == [2.0, 5.0, 8.0]
+    # A reset of env 1 only clears env 1's past.
+    reset = TensorDict({"_reset": torch.tensor([[False], [True]])}, [2])
+    out = h._reset(reset, TensorDict({"nav_obs": torch.tensor([[9.0], [-1.0]])}, [2]))
+    assert out["nav_history"][1].tolist() == [0.0, 0.0, -1.0]
+    assert out["nav_history"][0].tolist() == [2.0, 5.0, 8.0]  # env 0 did not step: its history is unchanged
+
+
+def test_policy_outputs_stay_in_the_command_range():
+    torch.manual_seed(0)
+    cfg = NavPolicyConfig(actor_hidden=[8], critic_hidden=[8])
+    assert cfg.n_taps == 75
+    pol = NavPolicy(cfg, n_slots=3)
+    td = TensorDict({"nav_history": 100 * torch.randn(64, 600), "nav_critic_obs": torch.randn(64, 624)}, [64])
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.RANDOM):
+        out = pol.actor(td)
+    assert out["command"].abs().max() <= 0.4
+    assert pol.critic(td)["state_value"].shape == (64, 1)
