@@ -92,6 +92,8 @@ RECIPES: tuple[Recipe, ...] = (
            summary="tracking, fall and push-fall rates of pi_loc or the scripted trot"),
     Recipe("train_navigation", configs=("train_navigation_cpu_1", "train_navigation_cpu_2", "train_navigation_cpu_3"),
            summary="PPO for a navigation policy pi_nav over the frozen pi_loc (resumable)"),
+    Recipe("train_orm", configs=("train_orm_cpu", "train_orm_paper"),
+           summary="train the ORM on the curated trajectory dataset (resumable)"),
     Recipe("eval_navigation", configs=("eval_navigation_cpu",),
            summary="success, interaction and left/right habits of the pi_nav policies"),
 )

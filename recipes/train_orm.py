@@ -1,0 +1,169 @@
+"""Recipe ``train_orm``: the ORM trained on the curated trajectory dataset.
+
+    probe run train_orm --config train_orm_cpu
+
+Reads the replay buffer written by ``collect`` (whole trajectories from their start, cropped to
+``max_len`` steps at 25 Hz), holds out a validation split by scene seed, and minimises the
+paper's masked loss (:class:`probe.orm.ORMLoss`) with Adam and ReduceLROnPlateau on the
+validation loss (the authors' ×0.5 / 5). Each epoch ends with an atomic checkpoint
+(``checkpoint.pt``; ``resume=true`` continues from it) and the model alone in ``orm.pt``;
+validation metrics (loss terms, rotated IoU and errors at t_final) go to the logger and
+``metrics.json``. With ``ship_dir`` set the final model and a manifest are written there.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torchrl.record.loggers import CSVLogger
+from tqdm import tqdm
+
+from probe.checkpoint import load_checkpoint, save_checkpoint
+from probe.data import TrajectoryDataset, read_manifest
+from probe.eval.metrics import metrics_at_final
+from probe.orm import ORM, ORMConfig, ORMLoss, save_orm_checkpoint
+from probe.orm.slots import first_contact_order, permute_slots
+from probe.policies.trainer import git_commit
+from probe.seeding import rng_state, seed_everything, set_rng_state
+
+
+@dataclass
+class Config:
+    output_dir: str = "outputs/train_orm"
+    seed: int = 0
+    dataset_dir: str = "data/collect_cpu"
+    selection: str = "curated"  # the curated subset of the dataset, or "all"
+    val_fraction: float = 0.1
+    orm: ORMConfig = field(default_factory=lambda: ORMConfig.cpu(autocast_dtype="bfloat16"))
+    epochs: int = 5
+    batch_size: int = 16
+    max_len: int = 750  # steps at 25 Hz (30 s) from the start of each trajectory
+    steps_per_epoch: int = 0  # 0: one pass over the training split
+    lr: float = 1e-4
+    plateau_factor: float = 0.5
+    plateau_patience: int = 5
+    grad_clip: float = 1.0
+    val_batches: int = 20
+    resume: bool = False
+    torch_threads: int = 2
+    ship_dir: str = ""
+
+
+def _crop(batch, max_len):
+    return batch[:, :max_len] if batch.shape[1] > max_len else batch
+
+
+def _manifest_hash(root: str) -> str:
+    return hashlib.sha256(json.dumps(read_manifest(root), sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@torch.no_grad()
+def validate(orm, loss_fn, buffer, n_batches: int, max_len: int) -> dict:
+    """Mean loss terms and t_final metrics over ``n_batches`` validation batches."""
+    orm.eval()
+    sums, ious, xs, ys = {}, [], [], []
+    for _ in range(n_batches):
+        batch = _crop(buffer.sample(), max_len)
+        out = loss_fn(batch)
+        for k in ("loss_contact", "loss_static", "loss_pose", "loss_size"):
+            sums[k] = sums.get(k, 0.0) + float(out[k])
+        pred = orm(batch.copy())["orm"]
+        ob = batch["obstacles"]
+        contact, mask = ob["contact"].bool() & batch["mask"][..., None], batch["mask"]
+        perm = first_contact_order(contact, mask)
+        truth = torch.cat([ob["pose"], ob["size"]], -1)
+        truth, contact = permute_slots(truth, perm, 2), permute_slots(contact, perm, 2)  # (B, T, N, ...)
+        guess = torch.cat([pred["pose"], pred["size"]], -1)
+        fm = metrics_at_final(guess, truth, contact)
+        ok = fm.valid
+        ious.append(fm.iou[ok])
+        xs.append(fm.x[ok])
+        ys.append(fm.y[ok])
+    orm.train()
+    res = {k: v / n_batches for k, v in sums.items()}
+    res["loss"] = sum(res.values())
+    iou = np.concatenate(ious) if ious else np.zeros(0)
+    res.update({"iou_final": float(np.nanmean(iou)) if iou.size else float("nan"),
+                "x_error_final": float(np.nanmean(np.concatenate(xs))) if iou.size else float("nan"),
+                "y_error_final": float(np.nanmean(np.concatenate(ys))) if iou.size else float("nan"),
+                "n_obstacles": int(iou.size)})
+    return res
+
+
+def main(cfg: Config) -> None:
+    torch.set_num_threads(cfg.torch_threads)
+    seed_everything(cfg.seed)
+    os.makedirs(cfg.output_dir, exist_ok=True)
+    ds = TrajectoryDataset(cfg.dataset_dir, selection=None if cfg.selection == "all" else cfg.selection)
+    train_ds, val_ds = ds.split(val_fraction=cfg.val_fraction, seed=cfg.seed)
+    if len(train_ds) == 0 or len(val_ds) == 0:
+        raise ValueError(f"{cfg.dataset_dir}: {len(train_ds)} training and {len(val_ds)} validation trajectories; "
+                         "need at least one of each (collect more, or change val_fraction)")
+    train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size)
+    val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
+    orm = ORM(cfg.orm)
+    loss_fn = ORMLoss(orm)
+    optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(optim, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
+    ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
+    arch = {"orm": cfg.orm.to_dict()}
+    epoch, step, wall, best = 0, 0, 0.0, float("inf")
+    if cfg.resume and os.path.exists(ckpt):
+        ck = load_checkpoint(ckpt, "orm_train", arch)
+        orm.load_state_dict(ck["state"]["orm"])
+        optim.load_state_dict(ck["state"]["optim"])
+        sched.load_state_dict(ck["state"]["sched"])
+        set_rng_state(ck["state"]["rng"])
+        epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
+        print(f"resumed from {ckpt} after epoch {epoch}")
+    steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
+    logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
+    manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
+                "dataset_manifest_sha256": _manifest_hash(cfg.dataset_dir), "dataset_dir": cfg.dataset_dir,
+                "n_train": len(train_ds), "n_val": len(val_ds)}
+    t0 = time.time() - wall
+    val = {}
+    for epoch in range(epoch, cfg.epochs):
+        bar = tqdm(range(steps_per_epoch), desc=f"train_orm epoch {epoch + 1}/{cfg.epochs}", dynamic_ncols=True)
+        tokens = 0
+        t_epoch = time.time()
+        for _ in bar:
+            batch = _crop(train_rb.sample(), cfg.max_len)
+            out = loss_fn(batch)
+            loss = out["loss_contact"] + out["loss_static"] + out["loss_pose"] + out["loss_size"]
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(orm.parameters(), cfg.grad_clip)
+            optim.step()
+            step += 1
+            tokens += int(batch["mask"].sum())
+            if step % 10 == 0:
+                logger.log_scalar("train/loss", float(loss), step=step)
+                bar.set_postfix(loss=f"{float(loss):.4f}")
+        val = validate(orm, loss_fn, val_rb, cfg.val_batches, cfg.max_len)
+        sched.step(val["loss"])
+        val["tokens_per_s"] = tokens / max(1e-6, time.time() - t_epoch)
+        val["lr"] = optim.param_groups[0]["lr"]
+        for k, v in val.items():
+            logger.log_scalar(f"val/{k}", v, step=step)
+        print(f"epoch {epoch + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
+        best = min(best, val["loss"])
+        meta = {"epoch": epoch + 1, "step": step, "wall_s": time.time() - t0, "best_val": best, **manifest}
+        save_checkpoint(ckpt, "orm_train", arch, {"orm": orm.state_dict(), "optim": optim.state_dict(),
+                                                  "sched": sched.state_dict(), "rng": rng_state()}, meta)
+        save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra={**meta, "validation": val})
+    metrics = {"epochs": cfg.epochs, "wall_s": time.time() - t0, "validation": val}
+    with open(os.path.join(cfg.output_dir, "metrics.json"), "w") as f:
+        json.dump(metrics, f, indent=2)
+    if cfg.ship_dir:
+        os.makedirs(cfg.ship_dir, exist_ok=True)
+        extra = {**manifest, "epochs": cfg.epochs, "wall_s": metrics["wall_s"], "validation": val}
+        save_orm_checkpoint(os.path.join(cfg.ship_dir, "orm.pt"), orm, extra=extra)
+        with open(os.path.join(cfg.ship_dir, "manifest.json"), "w") as f:
+            json.dump(extra, f, indent=2, default=str)
+        print(f"shipped {cfg.ship_dir}/orm.pt")
