@@ -1,0 +1,30 @@
+import json
+import os
+
+import torch
+
+from probe.orm import ORMConfig, load_orm_checkpoint
+from recipes.train_orm import Config, main
+
+FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
+TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
+
+
+def test_trains_checkpoints_and_resumes(tmp_path):
+    out = str(tmp_path / "orm")
+    cfg = Config(output_dir=out, dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=1,
+                 batch_size=2, steps_per_epoch=2, val_batches=1, torch_threads=1, ship_dir=str(tmp_path / "ship"))
+    main(cfg)
+    metrics = json.load(open(os.path.join(out, "metrics.json")))
+    assert metrics["epochs"] == 1 and "loss" in metrics["validation"]
+    orm = load_orm_checkpoint(os.path.join(out, "orm.pt"), TINY)
+    assert orm.config.d_model == 16
+    manifest = json.load(open(tmp_path / "ship" / "manifest.json"))
+    for key in ("dataset_manifest_sha256", "git_commit", "seed", "epochs", "wall_s", "validation", "config"):
+        assert key in manifest
+    before = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
+    cfg.resume, cfg.epochs = True, 2
+    main(cfg)
+    after = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
+    assert before["meta"]["epoch"] == 1 and after["meta"]["epoch"] == 2
+    assert after["meta"]["step"] == before["meta"]["step"] + 2
