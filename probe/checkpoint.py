@@ -13,7 +13,8 @@ from typing import Any
 
 import torch
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_write_bytes"]
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_write_bytes", "atomic_torch_save",
+           "atomic_write_json"]
 
 FORMAT = 1
 
@@ -44,10 +45,22 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
     _atomic_replace(path, lambda f: f.write(data))
 
 
+def atomic_torch_save(path: str, obj) -> None:
+    """``torch.save`` through a temporary file and a rename."""
+    _atomic_replace(path, lambda f: torch.save(obj, f))
+
+
+def atomic_write_json(path: str, data, **kwargs) -> None:
+    """JSON (``indent=2`` by default) through a temporary file and a rename."""
+    import json
+
+    kwargs.setdefault("indent", 2)
+    atomic_write_bytes(path, json.dumps(data, **kwargs).encode())
+
+
 def save_checkpoint(path: str, kind: str, config: dict, state: dict, meta: dict | None = None) -> None:
     """Saves a checkpoint atomically: a crash or kill mid-write leaves the previous file intact."""
-    payload = {"kind": kind, "format": FORMAT, "config": config, "state": state, "meta": meta or {}}
-    _atomic_replace(path, lambda f: torch.save(payload, f))
+    atomic_torch_save(path, {"kind": kind, "format": FORMAT, "config": config, "state": state, "meta": meta or {}})
 
 
 def load_checkpoint(path: str, kind: str, config: dict | None = None, keys=None) -> dict[str, Any]:

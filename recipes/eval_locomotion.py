@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
-from probe.checkpoint import save_checkpoint
+from probe.checkpoint import atomic_write_json, save_checkpoint
 from probe.envs.arena import Corridor
 from probe.envs.go1 import PDGains
 from probe.envs.scenes import Scene
@@ -154,8 +154,7 @@ def main(cfg: Config) -> None:
         "eval_wall_s": time.time() - t0,
     }
     os.makedirs(cfg.output_dir, exist_ok=True)
-    with open(os.path.join(cfg.output_dir, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=2)
+    atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), metrics)
     print(json.dumps(metrics, indent=2))
     if cfg.ship_dir and cfg.controller == "policy":
         from probe.policies.locomotion import load_locomotion_policy as _load
@@ -167,6 +166,5 @@ def main(cfg: Config) -> None:
         os.makedirs(cfg.ship_dir, exist_ok=True)
         save_checkpoint(os.path.join(cfg.ship_dir, "pi_loc.pt"), "locomotion", {"policy": asdict(policy.config)},
                         {"policy": policy.state_dict()}, manifest)
-        with open(os.path.join(cfg.ship_dir, "manifest.json"), "w") as f:
-            json.dump(manifest, f, indent=2, default=str)
+        atomic_write_json(os.path.join(cfg.ship_dir, "manifest.json"), manifest, default=str)
         print(f"shipped {cfg.ship_dir}/pi_loc.pt")

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from probe.checkpoint import atomic_write_json
 from probe.envs.factory import EnvConfig
 from probe.policies.navigation import load_navigation_policy
 from recipes.train_navigation import build_navigation_env
@@ -91,5 +92,4 @@ def main(cfg: Config) -> None:
             results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt)
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
     os.makedirs(cfg.output_dir, exist_ok=True)
-    with open(os.path.join(cfg.output_dir, "metrics.json"), "w") as f:
-        json.dump(results, f, indent=2)
+    atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), results)

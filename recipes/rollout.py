@@ -14,6 +14,7 @@ from typing import Literal
 
 import torch
 
+from probe.checkpoint import atomic_write_json
 from probe.envs.factory import EnvConfig, build_env
 from probe.envs.labels import window_bounds
 from probe.policies.gait import TrotGait
@@ -67,5 +68,4 @@ def main(cfg: Config) -> None:
               f"after {cfg.steps} steps; touched: {', '.join(touched) or 'none'}; last contact at step {int(t_final[b])}")
     os.makedirs(cfg.output_dir, exist_ok=True)
     torch.save(td, os.path.join(cfg.output_dir, "rollout.pt"))
-    with open(os.path.join(cfg.output_dir, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
+    atomic_write_json(os.path.join(cfg.output_dir, "summary.json"), summary)

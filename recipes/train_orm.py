@@ -23,7 +23,7 @@ import torch
 from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
-from probe.checkpoint import load_checkpoint, save_checkpoint
+from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from probe.data import TrajectoryDataset, read_manifest
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, save_orm_checkpoint
@@ -158,12 +158,10 @@ def main(cfg: Config) -> None:
                                                   "sched": sched.state_dict(), "rng": rng_state()}, meta)
         save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra={**meta, "validation": val})
     metrics = {"epochs": cfg.epochs, "wall_s": time.time() - t0, "validation": val}
-    with open(os.path.join(cfg.output_dir, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=2)
+    atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), metrics)
     if cfg.ship_dir:
         os.makedirs(cfg.ship_dir, exist_ok=True)
         extra = {**manifest, "epochs": cfg.epochs, "wall_s": metrics["wall_s"], "validation": val}
         save_orm_checkpoint(os.path.join(cfg.ship_dir, "orm.pt"), orm, extra=extra)
-        with open(os.path.join(cfg.ship_dir, "manifest.json"), "w") as f:
-            json.dump(extra, f, indent=2, default=str)
+        atomic_write_json(os.path.join(cfg.ship_dir, "manifest.json"), extra, default=str)
         print(f"shipped {cfg.ship_dir}/orm.pt")

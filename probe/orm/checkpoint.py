@@ -9,11 +9,12 @@ network of another shape nor fed the wrong inputs silently. Loading uses
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+
+from probe.checkpoint import atomic_torch_save
 
 from .config import ORMConfig
 from .model import ORM, ORMNet
@@ -65,16 +66,7 @@ def save_orm_checkpoint(path: str | os.PathLike, orm: ORM | ORMNet, *, extra: Ma
         "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
         "extra": dict(extra or {}),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(str(path), payload)
     return path
 
 

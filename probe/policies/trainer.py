@@ -8,7 +8,6 @@ continues from there (its episodes restart from fresh resets). Scalars go to a C
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import subprocess
@@ -23,7 +22,7 @@ from torchrl.objectives.value import GAE
 from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
-from probe.checkpoint import load_checkpoint, save_checkpoint
+from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from probe.policies.ppo import PPOConfig, PPOUpdater
 from probe.seeding import rng_state, set_rng_state
 
@@ -138,7 +137,6 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
     collector.shutdown()
     bar.close()
     final = {"iteration": iteration, "frames": frames, "wall_s": time.time() - t_start}
-    with open(os.path.join(output_dir, "train_summary.json"), "w") as f:
-        json.dump(final, f, indent=2)
+    atomic_write_json(os.path.join(output_dir, "train_summary.json"), final)
     print(f"trained {iteration} iterations, {frames} frames in {final['wall_s'] / 60:.1f} min; checkpoint {ckpt_path}")
     return final
