@@ -42,11 +42,13 @@ def main(cfg: Config) -> None:
     summary = collect(cfg)
     totals = summary["manifest"]["totals"]
     print(summary["report_text"])
-    rate = summary["collected"] / summary["elapsed_s"] * 3600 if summary["elapsed_s"] > 0 and summary["collected"] else 0.0
+    elapsed = summary["elapsed_s"]
+    rate = summary["collected"] / elapsed * 3600 if elapsed > 0 else 0.0
     print(f"dataset {cfg.output_dir}: {totals['trajectories']} trajectories in {totals['shards']} shards, "
-          f"{totals['frames']} frames, {totals['bytes'] / 2**20:.1f} MiB; {totals['dropped_blowups']} blow-ups dropped; "
+          f"{totals['frames']} frames, {totals['bytes'] / 2**20:.1f} MiB; "
+          f"{totals['dropped_blowups']} blow-ups dropped; "
           f"collected {summary['collected']} this run (resumed from {summary['resumed_from']}) "
-          f"in {summary['elapsed_s']:.1f} s ({rate:.0f} trajectories/h); curated: {summary['report']['n_after']}")
+          f"in {elapsed:.1f} s ({rate:.0f} trajectories/h); curated: {summary['report']['n_after']}")
     with open(os.path.join(cfg.output_dir, "collect_summary.json"), "w") as f:
         json.dump({k: summary[k] for k in ("elapsed_s", "resumed_from", "collected", "workers")} |
                   {"totals": totals, "curated": summary["report"]["n_after"]}, f, indent=1)

@@ -16,10 +16,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DIFFICULTIES", "SceneConfig", "Scene", "SceneError", "sample_scene", "N_OBSTACLES"]
+__all__ = ["DIFFICULTIES", "SCENE_KINDS", "SceneConfig", "Scene", "SceneError", "sample_scene", "N_OBSTACLES"]
 
 DIFFICULTIES = ("easy", "medium", "hard")
-N_OBSTACLES = {"easy": 1, "medium": 2, "hard": 3}
+# "empty" (no box) is not one of the paper's categories: it is for sanity checks and tests.
+N_OBSTACLES = {"easy": 1, "medium": 2, "hard": 3, "empty": 0}
+SCENE_KINDS = tuple(N_OBSTACLES)
 
 
 class SceneError(ValueError):
@@ -143,8 +145,10 @@ def sample_scene(
         SceneError: unknown difficulty, too few slots, or no valid placement within max_tries.
     """
     if difficulty not in N_OBSTACLES:
-        raise SceneError(f"unknown difficulty '{difficulty}'; expected one of {DIFFICULTIES}")
+        raise SceneError(f"unknown difficulty '{difficulty}'; expected one of {SCENE_KINDS}")
     n_boxes = N_OBSTACLES[difficulty]
+    if n_boxes == 0:
+        return _empty(difficulty, n_movable, n_static, cfg)
     need_static = n_boxes - 1 if difficulty != "easy" else 1
     if n_movable < 1 or n_static < need_static:
         raise SceneError(

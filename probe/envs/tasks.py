@@ -20,7 +20,7 @@ from probe.envs.layout import SceneLayout
 from probe.envs.props import Box
 from probe.envs.rewards import (LOCOMOTION_SCALES, LOCOMOTION_TERMS, NAVIGATION_SCALES, NAVIGATION_TERMS,
                                 RewardInputs, compute_rewards)
-from probe.envs.scenes import DIFFICULTIES, Scene, SceneConfig, sample_scene
+from probe.envs.scenes import SCENE_KINDS, Scene, SceneConfig, sample_scene
 
 __all__ = ["DomainRandomization", "Episode", "ProbeTask", "Locomotion", "Navigation", "CommandConfig",
            "PRIVILEGED_DIM"]
@@ -318,8 +318,8 @@ class Locomotion(ProbeTask):
             kwargs.setdefault("n_movable", 0)
             kwargs.setdefault("n_static", 0)
         super().__init__(arena, **kwargs)
-        if difficulty is not None and difficulty not in DIFFICULTIES:
-            raise ValueError(f"unknown difficulty '{difficulty}'; expected one of {DIFFICULTIES}")
+        if difficulty is not None and difficulty not in SCENE_KINDS:
+            raise ValueError(f"unknown difficulty '{difficulty}'; expected one of {SCENE_KINDS}")
         if difficulty is not None and self.n_slots == 0:
             raise ValueError("a difficulty needs a Corridor arena with obstacle slots")
         self.commands = commands
@@ -385,8 +385,8 @@ class Navigation(ProbeTask):
                  time_limit=60.0, options: PhysicsOptions = PhysicsOptions(), **kwargs):
         diffs = (difficulty,) if isinstance(difficulty, str) else tuple(difficulty)
         for d in diffs:
-            if d not in DIFFICULTIES:
-                raise ValueError(f"unknown difficulty '{d}'; expected one of {DIFFICULTIES}")
+            if d not in SCENE_KINDS:
+                raise ValueError(f"unknown difficulty '{d}'; expected one of {SCENE_KINDS}")
         super().__init__(Corridor(config=corridor, options=options), **kwargs)
         self.difficulties = diffs
         self.reward_scales = dict(NAVIGATION_SCALES if reward_scales is None else reward_scales)

@@ -50,3 +50,8 @@ def test_errors_name_the_problem():
         sample_scene("hard", np.random.RandomState(0), n_movable=1, n_static=1)
     with pytest.raises(SceneError, match="SceneConfig.mass"):
         SceneConfig(mass=(2.0, 1.0))
+
+
+def test_empty_corridor_for_sanity_checks():
+    s = sample_scene("empty", np.random.RandomState(0))
+    assert not s.present.any() and s.n_slots == 3

@@ -1,0 +1,116 @@
+"""Dataset layer throughput: collection rate (worker processes and Ray), disk use, sampling rate.
+
+    python benchmarks/dataset.py [--trajectories 16] [--workers 2] [--num-envs 8] [--time-limit 60]
+
+1. Collects the same ``--trajectories`` episodes (same seed, so the same scenes and policies) with
+   the scripted stand-in controller, once with worker processes and once as Ray tasks on a local
+   cluster, into temp dirs; reports trajectories/hour and control steps/s of the collection phase
+   (worker start-up included, the driver's imports not), and the steady-state rate: the measured
+   one divided by the share of scene-steps that belonged to a stored episode (a short run's
+   scenes idle at its end, waiting for the longest episode; a large run's never do).
+2. Bytes per trajectory on disk (file sizes, and allocated blocks) and per 25 Hz frame.
+3. Windows/s and whole trajectories/s sampled from the on-disk replay buffer (one torch thread).
+The last line is a JSON object with every number.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from probe.data.collect import CollectionSpec, CurationConfig, collect
+from probe.data.storage import TrajectoryDataset
+from probe.envs.factory import EnvConfig
+
+
+def run(backend: str, root: Path, args) -> dict:
+    spec = CollectionSpec(
+        output_dir=str(root), seed=0,
+        env=EnvConfig(num_envs=args.num_envs, nthread=1, difficulty=["easy", "medium", "hard"],
+                      time_limit=args.time_limit),
+        n_trajectories=args.trajectories, shard_size=max(1, args.trajectories // (2 * args.workers)),
+        workers=args.workers, backend=backend, progress=False, curation=CurationConfig(enabled=False))
+    t0 = time.time()
+    summary = collect(spec)
+    wall = time.time() - t0
+    ds = TrajectoryDataset(root)
+    steps = int(ds.meta["steps"].sum())
+    el = summary["elapsed_s"]
+    # Scenes idle once their worker has no episode left (the tail of a short run); at the scale of a
+    # real dataset they never are, so the steady-state rate divides by the busy share.
+    busy = steps / max(1, sum(w["scene_steps"] for w in summary["workers"]))
+    return {"trajectories_per_hour": len(ds) / el * 3600, "busy_share": busy,
+            "steady_trajectories_per_hour": len(ds) / el * 3600 / busy, "control_steps_per_s": steps / el,
+            "collect_s": el, "wall_s": wall, "steps": steps, "frames": int(ds.meta["length"].sum()),
+            "success_rate": float(ds.meta["success"].float().mean())}
+
+
+def disk(root: Path, n: int, frames: int) -> dict:
+    files = [p for p in (root / "shards").rglob("*") if p.is_file()]
+    size = sum(p.stat().st_size for p in files)
+    blocks = sum(p.stat().st_blocks * 512 for p in files)
+    return {"bytes_per_trajectory": size / n, "disk_bytes_per_trajectory": blocks / n, "bytes_per_frame": size / frames}
+
+
+def sampling(root: Path, batch: int, window: int, seconds: float = 3.0) -> dict:
+    # A data-loading process gathers with one intra-op thread: on a busy 2-core machine, two OpenMP
+    # threads made these small gathers ~100x slower.
+    torch.set_num_threads(1)
+    ds = TrajectoryDataset(root)
+    out = {}
+    for name, slice_len in (("windows_per_s", window), ("trajectories_per_s", None)):
+        rb = ds.replay_buffer(batch_size=batch, slice_len=slice_len, strict_length=False,
+                              generator=torch.Generator().manual_seed(0))
+        rb.sample()  # opens the shards' memmaps
+        n, t0 = 0, time.time()
+        while time.time() - t0 < seconds:
+            rb.sample()
+            n += batch
+        out[name] = n / (time.time() - t0)
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--trajectories", type=int, default=32)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--time-limit", type=float, default=60.0)
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--window", type=int, default=64)
+    p.add_argument("--skip-ray", action="store_true")
+    args = p.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="probe_dataset_bench_"))
+    result = {"cpus": os.cpu_count(), "trajectories": args.trajectories, "workers": args.workers,
+              "num_envs": args.num_envs, "time_limit_s": args.time_limit}
+    try:
+        backends = ["processes"] + ([] if args.skip_ray else ["ray"])
+        for backend in backends:
+            r = run(backend, tmp / backend, args)
+            result[backend] = r
+            print(f"{backend:>9}: {r['trajectories_per_hour']:.0f} trajectories/h measured, "
+                  f"{r['steady_trajectories_per_hour']:.0f} steady-state (scenes busy {r['busy_share']:.0%}); "
+                  f"{r['control_steps_per_s']:.0f} control steps/s ({r['steps']} steps, {r['collect_s']:.1f} s "
+                  f"collecting, {r['wall_s']:.1f} s with the driver; success {r['success_rate']:.0%})")
+        d = disk(tmp / "processes", args.trajectories, result["processes"]["frames"])
+        result.update(d)
+        print(f"     disk: {d['bytes_per_trajectory'] / 1024:.1f} KiB per trajectory "
+              f"({d['disk_bytes_per_trajectory'] / 1024:.1f} KiB allocated), {d['bytes_per_frame']:.0f} B per frame")
+        s = sampling(tmp / "processes", args.batch, args.window)
+        result.update(s)
+        result["window"], result["batch"] = args.window, args.batch
+        print(f" sampling: {s['windows_per_s']:.0f} windows/s of {args.window} frames, "
+              f"{s['trajectories_per_s']:.0f} whole trajectories/s (batch {args.batch})")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
