@@ -96,6 +96,10 @@ RECIPES: tuple[Recipe, ...] = (
            summary="collect, store and curate the ORM trajectory dataset (resumable; processes or Ray)"),
     Recipe("train_orm", configs=("train_orm_cpu", "train_orm_paper"),
            summary="train the ORM on the curated trajectory dataset (resumable)"),
+    Recipe("eval_benchmark", configs=("eval_benchmark_cpu", "eval_benchmark_scripted"),
+           summary="Table I: the ORM and a non-learned baseline online on fresh scenes"),
+    Recipe("ablation", configs=("ablation_cpu",),
+           summary="ORM input-set ablation (sets A-E, N_max = 2): train, evaluate, bar plot"),
     Recipe("eval_navigation", configs=("eval_navigation_cpu",),
            summary="success, interaction and left/right habits of the pi_nav policies"),
 )
