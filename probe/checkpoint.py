@@ -12,6 +12,7 @@ import tempfile
 from typing import Any
 
 import torch
+from probe.errors import UserError
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_write_bytes", "atomic_torch_save",
            "atomic_write_json"]
@@ -19,7 +20,7 @@ __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_writ
 FORMAT = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A missing, corrupt or mismatched checkpoint."""
 
 

@@ -20,6 +20,7 @@ import difflib
 import re
 import shlex
 import sys
+import warnings
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -30,6 +31,7 @@ from probe.config import (
     load_config,
     save_config,
 )
+from probe.errors import UserError
 from recipes import _registry as registry
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
@@ -249,6 +251,142 @@ def cmd_cp(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- reconstruct, view, demo
+# Their modules load torch and MuJoCo, so they are imported inside the handlers. Their own
+# user-facing errors (LogError, ReconstructError, DemoError, ViewerError) become ConfigError,
+# the CLI's one-line "probe: error: ..." exit.
+
+_CHECKPOINT_DIR_HELP = ("folder holding locomotion/pi_loc.pt, navigation/nav1.pt, orm/orm.pt "
+                        "(default: $PROBE_CHECKPOINT_DIR, else probe/checkpoints)")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got '{text}'") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got '{text}'") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be non-negative, got {text}")
+    return v
+
+
+_DIFFICULTIES = ("easy", "medium", "hard")
+
+
+def add_reconstruct(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reconstruct",
+        help="run the ORM on a recorded Go1 log (CSV, NPZ or Parquet)",
+        description="Read a proprioceptive log (columns t, q_/dq_/tau_<joint> for the 12 joints, x, y, yaw; "
+        "see probe/logs.py), check it, resample it to 25 Hz, run the ORM over it and write "
+        "estimates.csv, estimates.json and reconstruction.png.",
+    )
+    p.add_argument("log", metavar="LOG", help="the log file (.csv, .npz, .parquet)")
+    p.add_argument("--checkpoint", metavar="PATH",
+                   help="ORM checkpoint (default: orm/orm.pt under $PROBE_CHECKPOINT_DIR or probe/checkpoints)")
+    p.add_argument("--output-dir", metavar="DIR", help="where to write (default: LOG's folder/<name>-reconstruction)")
+    p.add_argument("--rate", metavar="HZ", type=_positive_float,
+                   help="the rate the log was recorded at; checked against its time stamps")
+    p.set_defaults(handler=cmd_reconstruct)
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    from probe.logs import LogError
+    from probe.reconstruct import ReconstructError, reconstruct_log, shown_path
+
+    try:
+        res = reconstruct_log(args.log, checkpoint=args.checkpoint, output_dir=args.output_dir, rate=args.rate)
+    except (LogError, ReconstructError) as e:
+        raise ConfigError(str(e)) from None
+    log = res.log
+    print(f"{args.log}: {len(log)} steps at 25 Hz ({log.duration:.1f} s)")
+    for line in res.notes + res.summary():
+        print(f"  {line}")
+    print("wrote " + ", ".join(shown_path(f) for f in res.files))
+    return 0
+
+
+def add_view(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "view",
+        help="watch a scene with a controller (MuJoCo viewer, or frames offscreen)",
+        description="Open MuJoCo's interactive viewer on a sampled scene with pi_nav over pi_loc running "
+        "(the scripted trot when their checkpoints are missing). Without a display, render --frames "
+        "images offscreen into --output-dir instead.",
+    )
+    p.add_argument("--difficulty", choices=_DIFFICULTIES, default="hard")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--frames", type=_positive_int, default=60, help="offscreen: images to render (default 60)")
+    p.add_argument("--every", type=_positive_int, default=2, help="offscreen: 25 Hz steps between images")
+    p.add_argument("--output-dir", metavar="DIR", default="probe-view", help="offscreen: image folder")
+    p.add_argument("--offscreen", action="store_true", help="render frames even when a display exists")
+    p.add_argument("--checkpoint-dir", metavar="DIR", help=_CHECKPOINT_DIR_HELP)
+    p.set_defaults(handler=cmd_view)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from probe.viewer import ViewerError, run_view
+
+    try:
+        run_view(difficulty=args.difficulty, seed=args.seed, frames=args.frames, every=args.every,
+                 output_dir=args.output_dir, checkpoint_dir=args.checkpoint_dir, offscreen=args.offscreen)
+    except ViewerError as e:
+        raise ConfigError(str(e)) from None
+    return 0
+
+
+def add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="one corridor: pi_nav over pi_loc with the ORM online, scored",
+        description="Sample a scene, let the trained pi_nav drive pi_loc through it with the streaming ORM "
+        "estimating the boxes online, print per-obstacle IoU and errors, and write the reconstruction "
+        "figure, an animation and the estimates to --output-dir.",
+    )
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--difficulty", choices=_DIFFICULTIES, default="hard")
+    p.add_argument("--output-dir", metavar="DIR", default="probe-demo")
+    p.add_argument("--max-seconds", metavar="S", type=_positive_float, default=None,
+                   help="advanced: end the episode after S s instead of T_max = 60 s")
+    p.add_argument("--checkpoint-dir", metavar="DIR", help="advanced: " + _CHECKPOINT_DIR_HELP)
+    p.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_demo)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from probe.demo import DemoError, run_demo
+    from probe.reconstruct import ReconstructError
+
+    try:
+        run_demo(seed=args.seed, difficulty=args.difficulty, output_dir=args.output_dir,
+                 checkpoint_dir=args.checkpoint_dir, max_seconds=args.max_seconds,
+                 progress=not args.no_progress, animation=not args.no_animation)
+    except (DemoError, ReconstructError) as e:
+        raise ConfigError(str(e)) from None
+    return 0
+
+
 # ----------------------------------------------------------------------------- entry point
 
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
@@ -256,6 +394,9 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     add_run,
     add_validate,
     add_cp,
+    add_reconstruct,
+    add_view,
+    add_demo,
 ]
 
 
@@ -276,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the CLI on ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    # torchrl 0.15 warns at import about its own internal classes; nothing a user can act on.
+    warnings.filterwarnings("ignore", message=r"Creating \w+WeightUpdater", category=DeprecationWarning)
     parser = build_parser()
     # parse_known_args, not a nargs="*" positional: it lets overrides sit before or after
     # --config, which argparse's positional matching cannot.
@@ -289,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.overrides = overrides
     try:
         return int(args.handler(args) or 0)
-    except ConfigError as e:
+    except UserError as e:  # configs, checkpoints, datasets, logs, scenes: one line, no traceback
         _error(str(e))
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -27,6 +27,7 @@ import uuid
 from typing import Any, Iterable, Literal, Mapping, Sequence, TypeVar, Union
 
 import yaml
+from probe.errors import UserError
 
 __all__ = [
     "ConfigError",
@@ -48,7 +49,7 @@ COMMAND_LINE = "command line"
 """Source name used in errors about overrides."""
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A user-facing problem with a config: the message is one line, ready to print."""
 
 

@@ -46,6 +46,7 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
 from probe.data.recording import META_FIELDS, _mix32, frame_spec
 from probe.seeding import derive_seeds
+from probe.errors import UserError
 
 __all__ = ["FORMAT", "VERSION", "DatasetError", "DatasetWriter", "TrajectoryDataset", "ShardedFrameStorage",
            "TrajectorySampler", "split_by_seed", "read_manifest", "STREAM_SPLIT"]
@@ -59,7 +60,7 @@ STREAM_SPLIT = 41
 _INT_META = ("episode", "scene_seed", "difficulty", "policy", "mode", "length", "steps")
 
 
-class DatasetError(RuntimeError):
+class DatasetError(UserError, RuntimeError):
     """A dataset directory that is missing, corrupt or inconsistent (message names the file)."""
 
 

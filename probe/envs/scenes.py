@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from probe.errors import UserError
 
 __all__ = ["DIFFICULTIES", "SCENE_KINDS", "SceneConfig", "Scene", "SceneError", "sample_scene", "N_OBSTACLES"]
 
@@ -24,7 +25,7 @@ N_OBSTACLES = {"easy": 1, "medium": 2, "hard": 3, "empty": 0}
 SCENE_KINDS = tuple(N_OBSTACLES)
 
 
-class SceneError(ValueError):
+class SceneError(UserError, ValueError):
     """A scene that cannot be sampled (bad difficulty, or boxes that cannot be placed)."""
 
 

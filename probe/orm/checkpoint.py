@@ -18,13 +18,14 @@ from probe.checkpoint import atomic_torch_save
 
 from .config import ORMConfig
 from .model import ORM, ORMNet
+from probe.errors import UserError
 
 __all__ = ["ORMCheckpointError", "save_orm_checkpoint", "load_orm_checkpoint", "read_orm_checkpoint"]
 
 FORMAT = "probe.orm/1"
 
 
-class ORMCheckpointError(ValueError):
+class ORMCheckpointError(UserError, ValueError):
     """A checkpoint that does not match what the caller expects (names the file and the field)."""
 
 

@@ -7,6 +7,7 @@ loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
 env:
   task: navigation
   num_envs: 64
+  nthread: 1  # the three policies can train side by side, one core each
   difficulty: [easy, medium, hard]
   time_limit: 60.0
   reward_scales: {goal: 10.0, timeout: -1.0, distance: -0.06, time: -0.01, side_limits: -0.1, heading: -0.05}
@@ -15,5 +16,7 @@ ppo:
   total_frames: 8000000
   max_wall_minutes: 85.0
   entropy_coeff: 0.01
+  gamma: 0.995  # 25 Hz: a horizon of ~8 s, so the goal bonus reaches back across the corridor
+  update_threads: 1
 checkpoint_every: 25
 resume: false

@@ -1,0 +1,609 @@
+"""The simulation benchmark of PROBE (paper §V, Table I): the hierarchy on fresh scenes, the ORM
+online, per-obstacle metrics at the end of each contact window.
+
+Per difficulty, ``n`` fresh scenes run through π_nav over π_loc (25 Hz over 50 Hz,
+:class:`~probe.policies.hierarchy.NavigationEnv`), ``num_envs`` at a time in lockstep; a scene
+that ends (goal, fall, T_max) is replaced by the next one at once (partial reset), so no env idles
+while the slowest scene of a batch finishes. At every 25 Hz step every *estimator* — the ORM, run
+by :class:`~probe.orm.StreamingORM` and reset per scene through its mask, and the non-learned
+:class:`~probe.eval.baseline.StallBaseline` — consumes the step's proprioception, and its outputs
+are recorded beside the ground-truth labels. Estimators only observe: several ORMs (the input-set
+ablation) are scored on exactly the same trajectories in one pass.
+
+Frames: frame ``j`` of a scene is the observation at 50 Hz control step ``2j`` (the reset
+observation for ``j = 0``), i.e. the state in which π_nav issues its ``j``-th command; the
+terminal observation is not a frame. This is the layout of the training dataset
+(:mod:`probe.data.recording`, ``record_every = 2``), so the ORM sees at evaluation the steps it
+was trained on.
+
+Scoring a finished scene (:func:`score_episode`): contact windows from the recorded touch flags
+(:func:`probe.envs.labels.contact_windows`); predicted slot ``k`` is the ``k``-th obstacle whose
+window opens (:func:`probe.orm.first_contact_order`, the rule the ORM was trained with); the
+metrics of :func:`probe.eval.metrics.metrics_at_final` at each obstacle's ``t_final``; Table I
+types by :func:`probe.eval.tables.static_type_labels`. An obstacle touched after all of an
+estimator's slots are taken (e.g. the third box of a Hard scene for an ORM with N_max = 2) has
+no prediction: it is left out of that estimator's rows and counted as ``unassigned``. Scenes that
+end in a physics blow-up are dropped (counted).
+
+Seed streams. Scene ``i`` of difficulty ``d`` (index in :data:`~probe.envs.scenes.DIFFICULTIES`)
+is sampled from ``numpy.random.RandomState([EVAL_SCENE_TAG, seed, d, i])`` (:func:`scene_key`):
+MT19937 seeded by ``init_by_array`` with a 4-word key. Everything PROBE trains on seeds its
+scene generators with a single 32-bit integer — π_loc/π_nav training (``ProbeEnv``: one
+``RandomState(uint32)`` per env, continued across episodes) and the ORM dataset
+(``RandomState(scene_seed)`` per episode, :mod:`probe.data.recording`) — which MT19937 expands by
+``init_genrand``; the two seeding paths give unrelated generator states, so no benchmark scene
+replays a training scene, whatever seeds those runs used. A scene depends only on ``(seed, d,
+i)``, not on the batch size or on which env runs it. Per-env streams of the benchmark env (the
+base pushes of domain randomisation, ``env.rng``) come from ``derive_seeds(seed, 1,
+STREAM_EVAL_ENV + d)``; they do depend on the batching. π_nav policy of scene ``i``:
+``nav_checkpoints[i % M]`` (round robin).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Literal, Mapping, Sequence
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
+
+from probe.envs.factory import EnvConfig, build_env
+from probe.envs.labels import contact_windows
+from probe.envs.scenes import DIFFICULTIES
+from probe.eval.baseline import BaselineConfig, StallBaseline
+from probe.eval.figures import EpisodeRecord
+from probe.eval.metrics import metrics_at_final
+from probe.eval.tables import (
+    TABLE_ROWS,
+    metrics_table,
+    records_from_final,
+    static_type_labels,
+    summarise,
+    table_markdown,
+    write_tables,
+)
+from probe.orm.slots import first_contact_order
+from probe.seeding import derive_seeds
+
+__all__ = [
+    "EVAL_SCENE_TAG",
+    "STREAM_EVAL_ENV",
+    "BenchmarkConfig",
+    "BenchmarkResult",
+    "ForwardCommand",
+    "RoundRobinNavigator",
+    "scene_key",
+    "build_benchmark_env",
+    "score_episode",
+    "evaluate",
+    "summarise_result",
+    "write_result",
+    "json_ready",
+]
+
+#: First word of every benchmark scene key ("PRBE" in ASCII): marks the benchmark's seed family.
+EVAL_SCENE_TAG = 0x50524245
+#: ``derive_seeds`` stream (+ difficulty index) of the benchmark envs' own generators.
+STREAM_EVAL_ENV = 40
+_CATEGORY = {"easy": "Easy", "medium": "Medium", "hard": "Hard"}
+# Per-frame inputs saved with kept episodes (the ORM's channels and the baseline's command).
+_INPUT_DIMS = {"joint_pos": 12, "joint_vel": 12, "joint_torque": 12, "pose": 3, "command": 3}
+
+
+@dataclass
+class BenchmarkConfig:
+    """What the benchmark runs (the ``eval_benchmark`` recipe's config, less ``output_dir``).
+
+    ``controller``: ``"policy"`` (π_nav checkpoints over π_loc) or ``"scripted"`` (a stand-in: the
+    open-loop trot driven straight ahead at ``scripted_speed`` with a heading hold; no checkpoint
+    needed). ``orm_checkpoint``: "" evaluates the baseline only. ``n``: scenes per difficulty.
+    ``keep_episodes``: the first k scenes of each difficulty are saved whole (for figures).
+    """
+
+    seed: int = 3000
+    controller: Literal["policy", "scripted"] = "policy"
+    loc_checkpoint: str = "probe/checkpoints/locomotion/pi_loc.pt"
+    nav_checkpoints: list[str] = field(default_factory=lambda: [
+        "probe/checkpoints/navigation/nav1.pt", "probe/checkpoints/navigation/nav2.pt",
+        "probe/checkpoints/navigation/nav3.pt"])
+    orm_checkpoint: str = "probe/checkpoints/orm/orm.pt"
+    baseline: bool = True
+    difficulties: list[str] = field(default_factory=lambda: ["easy", "medium", "hard"])
+    n: int = 1000
+    num_envs: int = 64
+    nthread: int = 2
+    time_limit: float = 60.0
+    domain_randomization: bool = True
+    scripted_speed: float = 0.3
+    orm_precision: Literal["fp32", "bf16", "int8"] = "fp32"
+    keep_episodes: int = 2
+    torch_threads: int = 1
+
+
+def scene_key(seed: int, difficulty: str, index: int) -> list[int]:
+    """The ``RandomState`` key of benchmark scene ``index`` of ``difficulty`` (see module doc)."""
+    if difficulty not in DIFFICULTIES:
+        raise ValueError(f"difficulty must be one of {DIFFICULTIES}, got {difficulty!r}")
+    for name, v in (("seed", seed), ("index", index)):
+        if not (isinstance(v, (int, np.integer)) and 0 <= v < 2 ** 32):
+            raise ValueError(f"{name} must be an integer in [0, 2**32), got {v!r}")
+    return [EVAL_SCENE_TAG, int(seed), DIFFICULTIES.index(difficulty), int(index)]
+
+
+# ----------------------------------------------------------------------------- controllers
+class ForwardCommand(TensorDictModuleBase):
+    """Scripted π_nav stand-in: ``command = (speed, 0, clip(yaw_sign · yaw_gain · (−yaw), ±limit))``.
+
+    Walks straight down the corridor holding the start heading, so the robot meets whatever box
+    lies on its line; it neither avoids nor goes around anything. For tests and for runs without
+    π_nav checkpoints. ``yaw_sign = −1`` because the open-loop :class:`~probe.policies.gait.TrotGait`
+    turns clockwise on a positive yaw-rate command (see ``probe.data.scripted``); set 1 for a gait
+    that follows the env's convention (ω > 0 = counter-clockwise).
+    """
+
+    def __init__(self, speed: float = 0.3, yaw_gain: float = 1.5, limit: float = 0.4, yaw_sign: float = -1.0):
+        super().__init__()
+        self.speed, self.yaw_gain, self.limit, self.yaw_sign = float(speed), float(yaw_gain), float(limit), float(yaw_sign)
+        self.in_keys, self.out_keys = ["pose"], ["command"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        yaw = td.get("pose")[..., 2]
+        lim = self.limit
+        cmd = torch.stack([torch.full_like(yaw, self.speed).clamp(-lim, lim), torch.zeros_like(yaw),
+                           (-self.yaw_sign * self.yaw_gain * yaw).clamp(-lim, lim)], -1)
+        td.set("command", cmd)
+        return td
+
+
+class RoundRobinNavigator(TensorDictModuleBase):
+    """Several π_nav actors over one batch: scene ``b`` follows ``actors[td[index_key][b]]``.
+
+    Every actor runs on the whole batch (an MLP on the history: cheap next to the physics) and
+    the commands are picked per scene, so the batch never splits into sub-batches.
+    """
+
+    def __init__(self, actors: Sequence[TensorDictModuleBase], index_key: str = "policy_index"):
+        super().__init__()
+        if not actors:
+            raise ValueError("RoundRobinNavigator needs at least one actor")
+        self.actors = torch.nn.ModuleList(actors)
+        self.index_key = index_key
+        self.in_keys = sorted({k for a in actors for k in a.in_keys}, key=str) + [index_key]
+        self.out_keys = ["command"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        idx = td.get(self.index_key).reshape(-1)
+        inputs = td.select(*[k for k in self.in_keys if k != self.index_key])
+        command = None
+        for k, actor in enumerate(self.actors):
+            c = actor(inputs.clone(False)).get("command")
+            command = c if command is None else torch.where((idx == k)[:, None], c, command)
+        td.set("command", command)
+        return td
+
+
+def build_benchmark_env(cfg: BenchmarkConfig, difficulty: str, num_envs: int):
+    """(env, probe_env, navigator) for one difficulty: a 25 Hz env whose step takes ``command``.
+
+    ``policy``: π_loc from ``loc_checkpoint`` under π_nav's history transform; the navigator runs
+    the ``nav_checkpoints`` round robin by ``policy_index``. ``scripted``: the trot under
+    :class:`ForwardCommand`.
+    """
+    from probe.policies.gait import TrotGait
+    from probe.policies.hierarchy import NavigationEnv
+
+    d = DIFFICULTIES.index(difficulty)
+    env_seed = int(derive_seeds(cfg.seed, 1, stream=STREAM_EVAL_ENV + d)[0])
+    env_cfg = EnvConfig(task="navigation", num_envs=num_envs, nthread=cfg.nthread, difficulty=[difficulty],
+                        time_limit=cfg.time_limit, domain_randomization=cfg.domain_randomization)
+    if cfg.controller == "scripted":
+        probe_env = build_env(env_cfg, env_seed)
+        env = NavigationEnv(TransformedEnv(probe_env), TrotGait(out_key="action"))
+        return env, probe_env, ForwardCommand(cfg.scripted_speed)
+    if cfg.controller != "policy":
+        raise ValueError(f"controller must be 'policy' or 'scripted', got {cfg.controller!r}")
+    from probe.policies.locomotion import load_locomotion_policy, loc_transforms
+    from probe.policies.navigation import load_navigation_policy, nav_transforms
+
+    if not cfg.nav_checkpoints:
+        raise ValueError("nav_checkpoints: controller=policy needs at least one π_nav checkpoint")
+    loc, _ = load_locomotion_policy(cfg.loc_checkpoint)
+    if loc.config.action_scale != env_cfg.action_scale:
+        raise ValueError(f"{cfg.loc_checkpoint}: π_loc was trained with action_scale {loc.config.action_scale}, "
+                         f"the benchmark env uses {env_cfg.action_scale}")
+    navs = [load_navigation_policy(p)[0] for p in cfg.nav_checkpoints]
+    ref = navs[0].config
+    for path, nav in zip(cfg.nav_checkpoints, navs):
+        if (nav.config.history_steps, nav.config.stride) != (ref.history_steps, ref.stride):
+            raise ValueError(f"{path}: π_nav history ({nav.config.history_steps} steps, stride {nav.config.stride}) "
+                             f"differs from {cfg.nav_checkpoints[0]}'s ({ref.history_steps}, {ref.stride}); "
+                             "the round robin shares one history transform")
+    probe_env = build_env(env_cfg, env_seed)
+    base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
+    env = TransformedEnv(NavigationEnv(base, loc.policy), nav_transforms(ref))
+    return env, probe_env, RoundRobinNavigator([n.actor for n in navs])
+
+
+# ----------------------------------------------------------------------------- estimators
+class _Estimator:
+    """Uniform adapter: ``step(frame (batch [B]), is_init (B,)) → (contact (B,K), static (B,K), boxes (B,K,5))``."""
+
+    n_slots: int
+
+    def step(self, frame: TensorDictBase, is_init: torch.Tensor):
+        raise NotImplementedError
+
+
+class _ORMEstimator(_Estimator):
+    def __init__(self, orm, batch_size: int, precision: str):
+        from probe.orm import StreamingORM
+
+        self.stream = StreamingORM(orm.eval(), batch_size=batch_size, precision=precision, reset_key=None)
+        self.channels = orm.config.channels  # env keys carry the channel names (torchrl_env.py)
+        self.n_slots = orm.config.n_slots
+
+    def step(self, frame, is_init):
+        if bool(is_init.all()):
+            self.stream.reset()  # mask-free fast path
+        elif bool(is_init.any()):
+            self.stream.reset(is_init)
+        contact, static, pose, size, _, _ = self.stream.step(*(frame.get(c) for c in self.channels))
+        return contact, static, torch.cat([pose, size], -1)
+
+
+class _BaselineEstimator(_Estimator):
+    def __init__(self, config: BaselineConfig, batch_size: int):
+        self.module = StallBaseline(config, batch_size, reset_key=None)
+        self.n_slots = config.n_slots
+
+    def step(self, frame, is_init):
+        if bool(is_init.any()):
+            self.module.reset(is_init)
+        contact, static, pose, size = self.module.step(frame.get("pose"), frame.get("command"))
+        return contact, static, torch.cat([pose, size], -1)
+
+
+# ----------------------------------------------------------------------------- scoring
+def score_episode(category: str, touched, true_boxes, present, static, predictions: Mapping[str, tuple]):
+    """Per-obstacle records of one finished scene, for every estimator.
+
+    Args:
+        category: "Easy" | "Medium" | "Hard".
+        touched: (T, S) bool touch flags per frame (the env's label, with memory).
+        true_boxes: (T, S, 5) ground-truth (x, y, yaw, w, l) per frame.
+        present, static: (S,) bool.
+        predictions: name → (boxes (T, K, 5), static_logit (T, K)), slot k = k-th obstacle touched.
+    Returns:
+        ``(records, info)``: records = name → list of :func:`~probe.eval.tables.records_from_final`
+        dicts (plus ``static_pred`` / ``static_correct``: the estimator's static call at t_final,
+        logit > 0); info = {"perm": (S,) scene slot of each predicted slot, "window": (T, S) bool,
+        "unassigned": name → obstacles touched beyond the estimator's slots}.
+    """
+    touched = np.asarray(touched, dtype=bool)
+    true_boxes = np.asarray(true_boxes, dtype=np.float64)
+    present, static = np.asarray(present, dtype=bool), np.asarray(static, dtype=bool)
+    T, S = touched.shape
+    window = contact_windows(touched)
+    perm = first_contact_order(torch.from_numpy(window)).numpy()
+    types = static_type_labels(static, true_boxes[0, :, 0], category=category, present=present)
+    records, unassigned = {}, {}
+    for name, (boxes, static_logit) in predictions.items():
+        boxes, static_logit = np.asarray(boxes, dtype=np.float64), np.asarray(static_logit, dtype=np.float64)
+        K = boxes.shape[1]
+        if boxes.shape != (T, K, 5) or static_logit.shape != (T, K):
+            raise ValueError(f"predictions['{name}']: boxes must be (T={T}, K, 5) and static_logit (T, K), "
+                             f"got {boxes.shape} and {static_logit.shape}")
+        k = min(K, S)
+        pred = np.full((T, S, 5), np.nan)
+        logit = np.full((T, S), np.nan)
+        pred[:, perm[:k]] = boxes[:, :k]
+        logit[:, perm[:k]] = static_logit[:, :k]
+        assigned = np.zeros(S, dtype=bool)
+        assigned[perm[:k]] = True
+        final = metrics_at_final(pred, true_boxes, window)
+        unassigned[name] = int((final.valid & ~assigned & present).sum())
+        recs = records_from_final(final, category, np.where(assigned, types, ""))
+        for rec in recs:
+            called = bool(logit[rec["t_final"], rec["obstacle"]] > 0)
+            rec["static_pred"] = called
+            rec["static_correct"] = called == bool(static[rec["obstacle"]])
+        records[name] = recs
+    return records, {"perm": perm, "window": window, "unassigned": unassigned}
+
+
+# ----------------------------------------------------------------------------- running
+@dataclass
+class BenchmarkResult:
+    """What :func:`evaluate` returns.
+
+    ``records``: estimator → per-obstacle records (all difficulties); ``scenes``: one dict per
+    scene (difficulty, index, policy, frames, success, fell, timeout, blowup, touched);
+    ``unassigned``: estimator → count; ``timing``: difficulty → wall time and step counts;
+    ``episodes``: the saved :class:`~probe.eval.figures.EpisodeRecord` paths.
+    """
+
+    estimators: list[str]
+    records: dict[str, list[dict]]
+    scenes: list[dict]
+    unassigned: dict[str, int]
+    timing: dict[str, dict]
+    episodes: list[str]
+
+
+def _load_orms(orms: Mapping[str, str]) -> dict:
+    from probe.orm import load_orm_checkpoint
+
+    return {name: load_orm_checkpoint(path) for name, path in orms.items()}
+
+
+def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, episode_dir: str | Path | None = None,
+             log: Callable[[str], None] | None = print) -> BenchmarkResult:
+    """Runs the benchmark of ``cfg``.
+
+    Args:
+        orms: estimator name → ORM checkpoint; None means ``{"orm": cfg.orm_checkpoint}`` (nothing
+            if that is ""). The baseline joins as ``"baseline"`` when ``cfg.baseline``.
+        episode_dir: where the first ``cfg.keep_episodes`` scenes of each difficulty are saved
+            (``<difficulty>_<i>.npz`` :class:`~probe.eval.figures.EpisodeRecord` + the scene's compiled model ``.mjb``); None saves nothing.
+        log: progress lines (None: silent).
+    """
+    if orms is None:
+        orms = {"orm": cfg.orm_checkpoint} if cfg.orm_checkpoint else {}
+    if "baseline" in orms:
+        raise ValueError("orms: the name 'baseline' is reserved for the non-learned estimator")
+    if not orms and not cfg.baseline:
+        raise ValueError("nothing to evaluate: orm_checkpoint is '' and baseline is false")
+    bad = [d for d in cfg.difficulties if d not in DIFFICULTIES]
+    if bad or not cfg.difficulties:
+        raise ValueError(f"difficulties must be a non-empty subset of {DIFFICULTIES}, got {cfg.difficulties}")
+    if cfg.n < 1 or cfg.num_envs < 1:
+        raise ValueError(f"n and num_envs must be >= 1, got n={cfg.n}, num_envs={cfg.num_envs}")
+    loaded = _load_orms(orms)
+    names = list(loaded) + (["baseline"] if cfg.baseline else [])
+    result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
+    for difficulty in cfg.difficulties:
+        _run_difficulty(cfg, difficulty, loaded, result, episode_dir, log)
+    return result
+
+
+@torch.no_grad()
+def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir, log) -> None:
+    t_start = time.perf_counter()
+    B = min(cfg.num_envs, cfg.n)
+    env, probe_env, navigator = build_benchmark_env(cfg, difficulty, B)
+    task, S = probe_env.task, probe_env.n_slots
+    nav_dt = float(env.dt) if hasattr(env, "dt") else float(env.base_env.dt)
+    T_max = int(math.ceil(cfg.time_limit / nav_dt - 1e-6))
+    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision) for name, orm in orms.items()}
+    if cfg.baseline:
+        bcfg = BaselineConfig.from_scene_config(task.scene_config, dt=nav_dt, n_slots=S)
+        estimators["baseline"] = _BaselineEstimator(bcfg, B)
+    category = _CATEGORY[difficulty]
+    M = len(cfg.nav_checkpoints) if cfg.controller == "policy" else 1
+    nq = probe_env.sim.nominal.nq
+
+    # Per-env buffers of the running scene, frame-indexed: (B, T_max, ...).
+    buf_touched = np.zeros((B, T_max, S), dtype=bool)
+    buf_true = np.zeros((B, T_max, S, 5), dtype=np.float32)
+    buf_pose = np.zeros((B, T_max, 3), dtype=np.float32)
+    buf_qpos = np.zeros((B, T_max, nq), dtype=np.float32)
+    buf_inputs = {k: np.zeros((B, T_max, d), dtype=np.float32) for k, d in _INPUT_DIMS.items()}
+    buf_pred = {k: np.zeros((B, T_max, e.n_slots, 5), dtype=np.float32) for k, e in estimators.items()}
+    buf_static = {k: np.zeros((B, T_max, e.n_slots), dtype=np.float32) for k, e in estimators.items()}
+    buf_contact = {k: np.zeros((B, T_max, e.n_slots), dtype=np.float32) for k, e in estimators.items()}
+
+    present0 = np.zeros((B, S), dtype=bool)  # the running scene's boxes (fixed per episode)
+    static0 = np.zeros((B, S), dtype=bool)
+    scene_of = np.full(B, -1, dtype=np.int64)  # benchmark scene index run by each env, −1 idle
+    next_scene = 0
+
+    def assign(b: int) -> None:
+        nonlocal next_scene
+        if next_scene >= cfg.n:
+            scene_of[b] = -1
+            return
+        key = scene_key(cfg.seed, difficulty, next_scene)
+        probe_env.queue_episode(b, task.sample_episode(np.random.RandomState(key)))
+        scene_of[b] = next_scene
+        next_scene += 1
+
+    for b in range(B):
+        assign(b)
+    td = env.reset()
+    is_init = torch.ones(B, dtype=torch.bool)
+    t = np.zeros(B, dtype=np.int64)
+    rows = np.arange(B)
+    steps = 0
+    done_scenes = 0
+    last_log = time.perf_counter()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        while (scene_of >= 0).any():
+            frame = td.get("low_level")[:, -1]
+            ob_pose, ob_size = frame.get("obstacles_pose"), frame.get("obstacles_size")
+            buf_true[rows, t] = torch.cat([ob_pose, ob_size], -1).numpy()
+            buf_touched[rows, t] = frame.get("obstacles_touched").numpy()
+            buf_pose[rows, t] = frame.get("pose").numpy()
+            buf_qpos[rows, t] = probe_env.sim.qpos
+            for k, buf in buf_inputs.items():
+                buf[rows, t] = frame.get(k).numpy()
+            for name, est in estimators.items():
+                contact, static, boxes = est.step(frame, is_init)
+                buf_contact[name][rows, t] = contact.float().numpy()
+                buf_static[name][rows, t] = static.float().numpy()
+                buf_pred[name][rows, t] = boxes.float().numpy()
+            if bool(is_init.any()):
+                idx = is_init.numpy()
+                present0[idx] = frame.get("obstacles_present").numpy()[idx]
+                static0[idx] = frame.get("obstacles_static").numpy()[idx]
+            td.set("policy_index", torch.from_numpy(np.where(scene_of >= 0, scene_of % M, 0)))
+            td = navigator(td)
+            nxt = env.step(td).get("next")
+            steps += 1
+            t += 1
+            done = nxt.get("done").reshape(-1).numpy() | (t >= T_max)
+            is_init = torch.zeros(B, dtype=torch.bool)
+            if not done.any():
+                td = nxt
+                continue
+            ended = np.flatnonzero(done)
+            for b in ended:
+                i = int(scene_of[b])
+                if i < 0:
+                    continue
+                n_frames = int(t[b])
+                blowup = bool(nxt.get("physics_blowup")[b, 0])
+                success = bool(nxt.get("success")[b, 0])
+                info = {"difficulty": difficulty, "scene": i, "policy": int(i % M), "frames": n_frames,
+                        "success": success, "fell": bool(nxt.get("terminated")[b, 0]) and not success,
+                        "timeout": bool(nxt.get("truncated")[b, 0]) and not blowup, "blowup": blowup,
+                        "touched": buf_touched[b, :n_frames].any(0)[present0[b]].tolist()}
+                result.scenes.append(info)
+                done_scenes += 1
+                if blowup:
+                    continue
+                preds = {k: (buf_pred[k][b, :n_frames], buf_static[k][b, :n_frames]) for k in estimators}
+                recs, sinfo = score_episode(category, buf_touched[b, :n_frames], buf_true[b, :n_frames],
+                                            present0[b], static0[b], preds)
+                for k, rs in recs.items():
+                    for r in rs:
+                        r.update(scene=i, difficulty=difficulty, policy=int(i % M))
+                    result.records[k].extend(rs)
+                    result.unassigned[k] += sinfo["unassigned"][k]
+                if episode_dir is not None and i < cfg.keep_episodes:
+                    result.episodes.append(str(_save_episode(
+                        episode_dir, difficulty, i, scene_key(cfg.seed, difficulty, i), nav_dt, probe_env.sim.models[b],
+                        buf_pose[b, :n_frames], buf_true[b, :n_frames], present0[b], static0[b], sinfo,
+                        {k: (buf_pred[k][b, :n_frames], buf_contact[k][b, :n_frames], buf_static[k][b, :n_frames])
+                         for k in estimators}, buf_qpos[b, :n_frames],
+                        {k: v[b, :n_frames] for k, v in buf_inputs.items()}, info)))
+            for b in ended:
+                assign(int(b))
+            # Every ended env restarts (idle ones too, on a throwaway episode, so that no fallen robot
+            # keeps stepping); the others' state is untouched by a partial reset.
+            mask = torch.from_numpy(done)
+            nxt.set("_reset", mask[:, None])
+            td = env.reset(nxt)
+            is_init = mask.clone()
+            t[done] = 0
+            if log is not None and time.perf_counter() - last_log > 30:
+                last_log = time.perf_counter()
+                log(f"{difficulty}: {done_scenes}/{cfg.n} scenes, {time.perf_counter() - t_start:.0f} s")
+    wall = time.perf_counter() - t_start
+    result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
+                                 "num_envs": B, "nav_steps": steps,
+                                 "ms_per_env_step": 1e3 * wall / max(1, steps * B)}
+    if log is not None:
+        log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, B={B})")
+
+
+def _save_episode(directory, difficulty, index, key, dt, model, pose, true, present, static, sinfo, preds, qpos,
+                  inputs, info):
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    stem = f"{difficulty}_{index:04d}"
+    model_path = directory / f"{stem}.mjb"
+    mujoco.mj_saveModel(model, str(model_path), None)
+    rec = EpisodeRecord(
+        difficulty=difficulty, scene=list(key), dt=dt, robot_pose=pose.copy(), true_boxes=true.copy(),
+        present=present.copy(), static=static.copy(), window=sinfo["window"].copy(), perm=sinfo["perm"].copy(),
+        predictions={k: {"boxes": b.copy(), "contact_logit": c.copy(), "static_logit": s.copy()}
+                     for k, (b, c, s) in preds.items()},
+        qpos=qpos.copy(), model_path=model_path.name, info=dict(info), inputs={k: v.copy() for k, v in inputs.items()})
+    return rec.save(directory / f"{stem}.npz")
+
+
+# ----------------------------------------------------------------------------- reporting
+def _accuracy(records: list[dict]) -> dict[str, float | None]:
+    groups: dict[str, list[bool]] = {}
+    for r in records:
+        groups.setdefault(f"{r['category']} {r['type']}", []).append(bool(r["static_correct"]))
+    order = {f"{c} {t}": i for i, (c, t) in enumerate(TABLE_ROWS)}
+    return {k: float(np.mean(v)) for k, v in sorted(groups.items(), key=lambda kv: order.get(kv[0], 99))}
+
+
+def summarise_result(result: BenchmarkResult, main: str | None = None) -> dict:
+    """metrics.json content: ``table`` (the main estimator's Table I rows, keys
+    :data:`~probe.eval.tables.TABLE_KEYS`), ``table_ci`` (with ``<metric>_ci`` 95 % half-widths),
+    ``baseline_table``, per-estimator tables / static-call accuracy / unassigned counts, episode
+    statistics per difficulty and timing."""
+    main = main or result.estimators[0]
+    per = {}
+    for name in result.estimators:
+        summary = summarise(result.records[name])
+        per[name] = {"table": metrics_table(summary), "table_ci": metrics_table(summary, with_ci=True),
+                     "static_accuracy": _accuracy(result.records[name]), "unassigned": result.unassigned[name]}
+    episodes = {}
+    for d in dict.fromkeys(s["difficulty"] for s in result.scenes):
+        sc = [s for s in result.scenes if s["difficulty"] == d]
+        rate = lambda key: float(np.mean([s[key] for s in sc]))  # noqa: E731
+        episodes[d] = {"scenes": len(sc), "success_rate": rate("success"), "fall_rate": rate("fell"),
+                       "timeout_rate": rate("timeout"), "blowups": int(sum(s["blowup"] for s in sc)),
+                       "interaction_rate": float(np.mean([any(s["touched"]) for s in sc])),
+                       "mean_frames": float(np.mean([s["frames"] for s in sc]))}
+    total_wall = sum(v["wall_s"] for v in result.timing.values())
+    total_scenes = sum(v["scenes"] for v in result.timing.values())
+    out = {"estimator": main, "table": per[main]["table"], "table_ci": per[main]["table_ci"]}
+    if "baseline" in per and main != "baseline":
+        out["baseline_table"] = per["baseline"]["table"]
+    out.update(estimators=per, episodes=episodes,
+               timing={"per_difficulty": result.timing, "wall_s": total_wall,
+                       "s_per_scene": total_wall / max(1, total_scenes)})
+    return out
+
+
+_TITLES = {"orm": "ORM", "baseline": "Non-learned baseline (stall detection, prior-mean box)"}
+
+
+def write_result(result: BenchmarkResult, output_dir: str | Path, *, main: str | None = None,
+                 extra: Mapping | None = None) -> dict:
+    """Writes ``metrics.json``, ``table.md`` (every estimator), ``table.csv`` (main) and
+    ``table_<name>.md/.csv`` per estimator, ``records.jsonl`` and ``scenes.jsonl``; returns the
+    metrics dict. ``extra`` is merged into metrics.json (config, seeds)."""
+    out = Path(output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    main = main or result.estimators[0]
+    metrics = summarise_result(result, main)
+    metrics.update(extra or {})
+    (out / "metrics.json").write_text(json.dumps(json_ready(metrics), indent=2) + "\n", encoding="utf-8")
+    sections = []
+    for name in result.estimators:
+        summary = summarise(result.records[name])
+        write_tables(summary, markdown_path=out / f"table_{name}.md", csv_path=out / f"table_{name}.csv")
+        if name == main:
+            write_tables(summary, csv_path=out / "table.csv")
+        sections.append(f"## {_TITLES.get(name, name)}\n\n{table_markdown(summary)}")
+    (out / "table.md").write_text("\n".join(sections), encoding="utf-8")
+    with open(out / "records.jsonl", "w", encoding="utf-8") as f:
+        for name in result.estimators:
+            for r in result.records[name]:
+                f.write(json.dumps(json_ready({"estimator": name, **r})) + "\n")
+    with open(out / "scenes.jsonl", "w", encoding="utf-8") as f:
+        for s in result.scenes:
+            f.write(json.dumps(json_ready(s)) + "\n")
+    return metrics
+
+
+def json_ready(o):
+    """JSON-ready copy: NumPy scalars/arrays to Python, non-finite floats to None (strict JSON)."""
+    if isinstance(o, Mapping):
+        return {str(k): json_ready(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_ready(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return json_ready(o.tolist())
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(float(o)) else None
+    if isinstance(o, Path):
+        return str(o)
+    return o

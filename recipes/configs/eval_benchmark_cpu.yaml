@@ -1,0 +1,26 @@
+# probe run eval_benchmark --config eval_benchmark_cpu
+# Table I: 1000 fresh scenes per difficulty (scene keys [0x50524245, seed, difficulty, i], disjoint
+# from every training and dataset scene), the three π_nav policies round robin over π_loc, the ORM
+# streamed online at 25 Hz, and the non-learned baseline's rows beside it.
+output_dir: outputs/eval_benchmark_cpu
+seed: 3000
+controller: policy
+loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
+nav_checkpoints:
+  - probe/checkpoints/navigation/nav1.pt
+  - probe/checkpoints/navigation/nav2.pt
+  - probe/checkpoints/navigation/nav3.pt
+orm_checkpoint: probe/checkpoints/orm/orm.pt
+baseline: true
+difficulties: [easy, medium, hard]
+n: 1000
+num_envs: 64
+nthread: 2
+time_limit: 60.0
+domain_randomization: true
+orm_precision: fp32
+keep_episodes: 2
+figures: true
+animations: 1
+animation_stride: 5
+torch_threads: 1

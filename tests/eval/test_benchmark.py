@@ -1,0 +1,271 @@
+"""The benchmark: scoring by hand, seed keys, controllers, and short end-to-end runs of the
+eval_benchmark and ablation recipes (scripted controller, untrained tiny ORMs, no training)."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+from probe.config import load_config
+from probe.eval.benchmark import (
+    EVAL_SCENE_TAG,
+    BenchmarkConfig,
+    ForwardCommand,
+    RoundRobinNavigator,
+    evaluate,
+    scene_key,
+    score_episode,
+    write_result,
+)
+from probe.eval.figures import EpisodeRecord
+from probe.eval.tables import TABLE_KEYS
+from probe.orm import ORM, ORMConfig, save_orm_checkpoint
+from recipes import ablation, eval_benchmark
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(prev)
+
+
+def _tiny_orm(path, input_set="D", n_slots=3):
+    torch.manual_seed(0)
+    cfg = ORMConfig(input_set=input_set, d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16,
+                    n_slots=n_slots, context=64)
+    return str(save_orm_checkpoint(path, ORM(cfg)))
+
+
+# ----------------------------------------------------------------------------- scoring by hand
+def _scene():
+    """T = 10 frames, 3 boxes: box 2 (static) touched at frames 2-5, box 0 (movable) at 4-7,
+    box 1 (static) never. Windows: box 2 [2, 7], box 0 [4, 7]; t_final = 7; slot order (2, 0, 1)."""
+    T, S = 10, 3
+    touched = np.zeros((T, S), dtype=bool)
+    touched[2:6, 2] = True
+    touched[4:8, 0] = True
+    true = np.zeros((T, S, 5))
+    true[:, 0] = [1.0, 0.0, 0.0, 0.4, 1.0]
+    true[:, 1] = [2.0, 0.5, 0.0, 0.4, 0.6]
+    true[:, 2] = [1.5, -0.5, 0.0, 0.4, 0.6]
+    return touched, true, np.ones(S, dtype=bool), np.array([False, True, True])
+
+
+def test_score_episode_maps_slots_by_first_contact():
+    touched, true, present, static = _scene()
+    T = touched.shape[0]
+    boxes = np.zeros((T, 2, 5))
+    boxes[:, 0] = true[:, 2]                                    # slot 0 = box 2, exact
+    boxes[:, 1] = true[:, 0] + np.array([0.1, 0, 0, 0, 0])      # slot 1 = box 0, 0.1 m off in x
+    logit = np.tile([5.0, -5.0], (T, 1))                        # static, movable: both right
+    recs, info = score_episode("Hard", touched, true, present, static, {"orm": (boxes, logit)})
+    assert info["perm"].tolist() == [2, 0, 1]
+    by_obstacle = {r["obstacle"]: r for r in recs["orm"]}
+    assert set(by_obstacle) == {0, 2}                            # box 1 was never touched
+    # Box 2: exact. Static boxes are numbered by x: box 2 (x 1.5) is "Static 1", box 1 "Static 2".
+    assert by_obstacle[2]["type"] == "Static 1" and by_obstacle[2]["iou"] == pytest.approx(1.0)
+    # Box 0: 0.4 × 1 boxes 0.1 m apart: overlap 0.3 × 1, union 0.5, IoU 0.6; x error 0.1.
+    r0 = by_obstacle[0]
+    assert r0["type"] == "Movable" and r0["iou"] == pytest.approx(0.6) and r0["x"] == pytest.approx(0.1)
+    assert r0["t_first"] == 4 and r0["t_final"] == 7 and by_obstacle[2]["t_first"] == 2
+    assert all(r["static_correct"] for r in recs["orm"])
+    assert info["unassigned"] == {"orm": 0}
+
+
+def test_obstacles_beyond_an_estimators_slots_are_unassigned():
+    touched, true, present, static = _scene()
+    T = touched.shape[0]
+    one = (np.tile(true[:1, 2], (T, 1))[:, None], np.full((T, 1), -1.0))  # one slot, calls static wrong
+    recs, info = score_episode("Hard", touched, true, present, static, {"one": one})
+    assert [r["obstacle"] for r in recs["one"]] == [2]
+    assert info["unassigned"] == {"one": 1}
+    assert recs["one"][0]["static_correct"] is False
+    with pytest.raises(ValueError, match=r"predictions\['bad'\]"):
+        score_episode("Hard", touched, true, present, static, {"bad": (np.zeros((T, 2, 4)), np.zeros((T, 2)))})
+
+
+# ----------------------------------------------------------------------------- seeds, controllers
+def test_scene_keys_are_per_difficulty_and_index():
+    assert scene_key(3000, "medium", 7) == [EVAL_SCENE_TAG, 3000, 1, 7]
+    keys = {tuple(scene_key(3000, d, i)) for d in ("easy", "medium", "hard") for i in range(50)}
+    assert len(keys) == 150
+    # The 4-word key seeds MT19937 by init_by_array: not the state any integer seed gives.
+    a = np.random.RandomState(scene_key(0, "easy", 0)).randint(2**31, size=4)
+    assert not any(np.array_equal(a, np.random.RandomState(k).randint(2**31, size=4))
+                   for k in (0, EVAL_SCENE_TAG, 1, 2))
+    with pytest.raises(ValueError, match="difficulty"):
+        scene_key(0, "extreme", 0)
+    with pytest.raises(ValueError, match="index"):
+        scene_key(0, "easy", -1)
+
+
+def test_forward_command_holds_the_heading():
+    td = TensorDict({"pose": torch.tensor([[0.0, 0.0, 0.2], [0.0, 0.0, -1.0]])}, [2])
+    cmd = ForwardCommand(speed=0.3, yaw_gain=1.5, yaw_sign=-1.0)(td)["command"]
+    # ω = yaw_sign · gain · (−yaw): 0.3 for yaw 0.2; −1.5 clipped to −0.4 for yaw −1.
+    torch.testing.assert_close(cmd, torch.tensor([[0.3, 0.0, 0.3], [0.3, 0.0, -0.4]]))
+
+
+def test_round_robin_picks_each_scenes_policy():
+    actors = [TensorDictModule(lambda h, v=v: torch.full((h.shape[0], 3), v), in_keys=["nav_history"],
+                               out_keys=["command"]) for v in (0.1, 0.2, 0.3)]
+    nav = RoundRobinNavigator(actors)
+    td = TensorDict({"nav_history": torch.zeros(4, 8), "policy_index": torch.tensor([2, 0, 1, 0])}, [4])
+    assert nav(td)["command"][:, 0].tolist() == pytest.approx([0.3, 0.1, 0.2, 0.1])
+
+
+# ----------------------------------------------------------------------------- end to end
+def test_evaluate_with_refills_and_write_result(tmp_path):
+    orm = _tiny_orm(tmp_path / "orm.pt")
+    # 3 scenes on 2 envs: the third starts in whichever env finishes first (partial reset).
+    cfg = BenchmarkConfig(controller="scripted", orm_checkpoint=orm, difficulties=["medium"], n=3, num_envs=2,
+                          time_limit=2.0, keep_episodes=1, seed=11)
+    res = evaluate(cfg, episode_dir=tmp_path / "episodes", log=None)
+    assert res.estimators == ["orm", "baseline"]
+    assert sorted(s["scene"] for s in res.scenes) == [0, 1, 2]
+    assert all(1 <= s["frames"] <= 50 for s in res.scenes)  # 2 s at 25 Hz
+    metrics = write_result(res, tmp_path / "out")
+    assert [tuple(r) for r in metrics["table"]] == [TABLE_KEYS] * 7
+    assert "baseline_table" in metrics and metrics["episodes"]["medium"]["scenes"] == 3
+    assert metrics["timing"]["per_difficulty"]["medium"]["scenes"] == 3
+    for name in ("metrics.json", "table.md", "table.csv", "table_orm.md", "table_baseline.csv", "records.jsonl",
+                 "scenes.jsonl"):
+        assert (tmp_path / "out" / name).is_file(), name
+    json.loads((tmp_path / "out" / "metrics.json").read_text())  # strict JSON (no NaN)
+    (ep,) = res.episodes
+    rec = EpisodeRecord.load(ep)
+    assert rec.scene == scene_key(11, "medium", 0)
+    assert rec.qpos.shape[0] == rec.n_frames == res.scenes[[s["scene"] for s in res.scenes].index(0)]["frames"]
+    assert set(rec.predictions) == {"orm", "baseline"}
+    assert rec.predictions["orm"]["boxes"].shape == (rec.n_frames, 3, 5)
+    assert np.isfinite(rec.predictions["orm"]["boxes"]).all()
+
+
+class _EndsEnvZeroEarly:
+    """Proxy of the benchmark env that ends env 0's episode after ``at`` steps, once: the next
+    scene then starts in env 0 while env 1 runs on (a partial reset mid-batch)."""
+
+    def __init__(self, env, at):
+        self.env, self.at, self.n = env, at, 0
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, td):
+        out = self.env.step(td)
+        self.n += 1
+        if self.n == self.at:
+            out["next", "done"][0] = True
+            out["next", "truncated"][0] = True
+        return out
+
+
+def test_streams_reset_per_scene_mid_batch(tmp_path, monkeypatch):
+    """Recorded estimates of every scene equal the estimators run offline on that scene's own
+    inputs from its first frame, also for the scene started in env 0 while env 1 kept running."""
+    import probe.eval.benchmark as bm
+    from probe.eval.baseline import BaselineConfig, run_baseline
+    from probe.orm import load_orm_checkpoint
+
+    build = bm.build_benchmark_env
+
+    def patched(cfg, difficulty, num_envs):
+        env, probe_env, nav = build(cfg, difficulty, num_envs)
+        return _EndsEnvZeroEarly(env, at=12), probe_env, nav
+
+    monkeypatch.setattr(bm, "build_benchmark_env", patched)
+    orm_path = _tiny_orm(tmp_path / "orm.pt")
+    cfg = BenchmarkConfig(controller="scripted", orm_checkpoint=orm_path, difficulties=["easy"], n=3, num_envs=2,
+                          time_limit=1.2, keep_episodes=3, seed=5)
+    res = evaluate(cfg, episode_dir=tmp_path / "episodes", log=None)
+    frames = {s["scene"]: s["frames"] for s in res.scenes}
+    assert frames == {0: 12, 1: 30, 2: 30}  # scene 2 ran in env 0 from global step 12 to 42
+    orm = load_orm_checkpoint(orm_path).eval()
+    for path in res.episodes:
+        rec = EpisodeRecord.load(path)
+        x = {k: torch.from_numpy(v)[None] for k, v in rec.inputs.items()}
+        with torch.no_grad():
+            full = orm(TensorDict({k: x[k] for k in orm.config.channels}, [1, rec.n_frames]))
+        torch.testing.assert_close(torch.from_numpy(rec.predictions["orm"]["boxes"][..., :3]), full["orm", "pose"][0],
+                                   atol=1e-4, rtol=1e-4)
+        base = run_baseline(x["pose"], x["command"], BaselineConfig(n_slots=3))
+        torch.testing.assert_close(torch.from_numpy(rec.predictions["baseline"]["boxes"][..., :3]), base["pose"][0])
+
+
+def test_evaluate_rejects_nothing_to_do():
+    with pytest.raises(ValueError, match="nothing to evaluate"):
+        evaluate(BenchmarkConfig(orm_checkpoint="", baseline=False), log=None)
+    with pytest.raises(ValueError, match="difficulties"):
+        evaluate(BenchmarkConfig(orm_checkpoint="", difficulties=["extreme"]), log=None)
+
+
+def test_eval_benchmark_recipe_writes_tables_and_figures(tmp_path, capsys):
+    cfg = eval_benchmark.Config(output_dir=str(tmp_path / "run"), controller="scripted", orm_checkpoint="",
+                                difficulties=["easy"], n=2, num_envs=2, time_limit=1.2, keep_episodes=1,
+                                animations=1, animation_stride=10)
+    eval_benchmark.main(cfg)
+    out = tmp_path / "run"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["estimator"] == "baseline" and len(metrics["table"]) == 7
+    assert metrics["seeds"]["seed"] == cfg.seed and metrics["config"]["n"] == 2
+    assert (out / "figures" / "easy_0000_baseline.png").is_file()
+    assert (out / "figures" / "easy_0000_baseline.gif").is_file()
+    assert "Non-learned baseline" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["eval_benchmark_cpu", "eval_benchmark_scripted"])
+def test_shipped_eval_benchmark_configs_load(name):
+    from recipes._registry import CONFIG_DIR
+
+    path = CONFIG_DIR / f"{name}.yaml"
+    assert path.read_text().startswith(f"# probe run eval_benchmark --config {name}")
+    load_config(eval_benchmark.Config, path)
+
+
+# ----------------------------------------------------------------------------- ablation
+def test_ablation_train_config_sets_the_input_set_and_slots():
+    cfg = ablation.Config(output_dir="out/abl", seed=5, n_slots=2)
+    t = ablation.train_config(cfg, "E")
+    assert (t.orm.input_set, t.orm.n_slots, t.seed, t.output_dir) == ("E", 2, 5, "out/abl/train_E")
+    assert t.orm.d_model == cfg.train.orm.d_model and t.epochs == cfg.train.epochs
+
+
+def test_ablation_iou_by_type_pools_categories():
+    records = [{"type": "Movable", "iou": 0.2}, {"type": "Movable", "iou": 0.4},
+               {"type": "Static", "iou": 0.5}, {"type": "Static 2", "iou": 0.7}, {"type": "Static 1", "iou": None}]
+    out = ablation.iou_by_type(records)
+    assert out["Movable"]["mean"] == pytest.approx(0.3) and out["Movable"]["n"] == 2
+    # t(0.975, 1) = 12.706; s = 0.1414: half-width 12.706 · 0.1414 / √2 = 1.2706.
+    assert out["Movable"]["ci"] == pytest.approx(12.7062 * 0.1, rel=1e-4)
+    assert out["Static"]["mean"] == pytest.approx(0.6) and out["Static"]["n"] == 2
+    assert math.isnan(ablation.iou_by_type([])["Static"]["mean"])
+
+
+def test_ablation_recipe_on_existing_checkpoints(tmp_path):
+    out = tmp_path / "abl"
+    for s in ("A", "E"):
+        _tiny_orm(out / f"train_{s}" / "orm.pt", input_set=s, n_slots=2)
+    cfg = ablation.Config(output_dir=str(out), input_sets=["A", "E"], skip_training=True,
+                          eval=BenchmarkConfig(controller="scripted", orm_checkpoint="", difficulties=["easy"], n=2,
+                                               num_envs=2, time_limit=1.0, keep_episodes=0))
+    ablation.main(cfg)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["iou"]) == {"A", "E"} and set(metrics["iou"]["A"]) == {"Movable", "Static"}
+    assert set(metrics["tables"]) == {"A", "E"} and metrics["estimator"] == "orm_A"
+    assert (out / "ablation_iou.png").is_file() and (out / "table_orm_E.md").is_file()
+    with pytest.raises(FileNotFoundError, match="train_B"):
+        ablation.main(ablation.Config(output_dir=str(out), input_sets=["B"], skip_training=True, eval=cfg.eval))
+
+
+def test_shipped_ablation_config_loads():
+    from recipes._registry import CONFIG_DIR
+
+    path = CONFIG_DIR / "ablation_cpu.yaml"
+    assert path.read_text().startswith("# probe run ablation --config ablation_cpu")
+    cfg = load_config(ablation.Config, path)
+    assert cfg.n_slots == 2 and cfg.input_sets == ["A", "B", "C", "D", "E"]

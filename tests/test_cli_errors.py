@@ -1,0 +1,85 @@
+"""Bad input to the ``probe`` CLI, in a subprocess: one clear line, a non-zero exit, no traceback."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def probe(*args, cwd, env=None, timeout=300):
+    e = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "probe.cli", *map(str, args)], cwd=cwd, env=e,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def check_error(r, *needles):
+    """Exit status 2, no traceback, and the last stderr line is the ``probe ...: error:`` line."""
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    last = lines[-1]
+    assert "error:" in last, r.stderr
+    # argparse puts its usage line before the error; our own errors are the only line.
+    assert len(lines) == 1 or lines[0].startswith("usage:"), r.stderr
+    for n in needles:
+        assert n in last, (n, last)
+
+
+@pytest.fixture
+def good_log(tmp_path):
+    """A valid 2 s, 100 Hz log (standing still)."""
+    from probe.logs import ProprioLog, write_log
+
+    t = np.arange(200) / 100.0
+    q = np.tile([0.0, 0.9, -1.8], (200, 4))
+    return write_log(tmp_path / "stand.csv", ProprioLog(t, q, np.zeros((200, 12)), np.zeros((200, 12)),
+                                                         np.zeros((200, 3))))
+
+
+def test_unknown_flag(tmp_path):
+    check_error(probe("ls", "--colour", cwd=tmp_path), "unrecognized arguments: --colour")
+    check_error(probe("reconstruct", "x.csv", "--chekpoint", "a.pt", cwd=tmp_path), "unrecognized arguments")
+    check_error(probe("view", "--difficulty", "extreme", cwd=tmp_path), "invalid choice: 'extreme'")
+    check_error(probe("demo", "--seed", "-3", cwd=tmp_path), "must be non-negative")
+
+
+def test_unknown_recipe_and_config(tmp_path):
+    check_error(probe("run", "trian_locomotion", cwd=tmp_path), "unknown recipe 'trian_locomotion'",
+                "did you mean 'train_locomotion'")
+    check_error(probe("validate", "rollout_gpu", cwd=tmp_path), "unknown config 'rollout_gpu'")
+
+
+def test_config_that_does_not_validate(tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("# probe run rollout --config bad.yaml\nstepz: 10\n")
+    check_error(probe("validate", cfg, cwd=tmp_path), "stepz")
+
+
+def test_missing_and_corrupt_orm_checkpoint(tmp_path, good_log):
+    check_error(probe("reconstruct", good_log, "--checkpoint", tmp_path / "nope.pt", cwd=tmp_path),
+                "ORM checkpoint not found: nope.pt")
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(b"\x80\x04 definitely not a torch file")
+    check_error(probe("reconstruct", good_log, "--checkpoint", bad, cwd=tmp_path), "corrupt.pt",
+                "not a readable ORM checkpoint")
+
+
+def test_missing_demo_checkpoints(tmp_path):
+    # The default checkpoint folder, moved by the environment variable (an empty folder here).
+    check_error(probe("demo", "--no-progress", cwd=tmp_path, env={"PROBE_CHECKPOINT_DIR": str(tmp_path)}),
+                "missing checkpoints:", "locomotion/pi_loc.pt", "orm/orm.pt")
+
+
+def test_unreadable_logs(tmp_path):
+    (tmp_path / "binary.csv").write_bytes(bytes(range(256)))
+    check_error(probe("reconstruct", "binary.csv", cwd=tmp_path), "binary.csv: not a UTF-8 text CSV file")
+    check_error(probe("reconstruct", "absent.parquet", cwd=tmp_path), "absent.parquet: no such log file")
+
+
+def test_recipe_with_missing_checkpoint(tmp_path):
+    check_error(probe("run", "eval_navigation", "loc_checkpoint=" + str(tmp_path / "none.pt"),
+                      "output_dir=" + str(tmp_path / "out"), cwd=tmp_path), "none.pt")
