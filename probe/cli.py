@@ -415,10 +415,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _hide_torchrl_internal_deprecations() -> None:
+    """torchrl 0.15 warns at import about its own internal weight-updater classes: nothing a user can
+    act on. torchrl installs its own warning filters on import, so the message is dropped at display."""
+    show = warnings.showwarning
+
+    def showwarning(message, category, *args, **kwargs):
+        if issubclass(category, DeprecationWarning) and "WeightUpdater" in str(message):
+            return
+        show(message, category, *args, **kwargs)
+
+    warnings.showwarning = showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the CLI on ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
-    # torchrl 0.15 warns at import about its own internal classes; nothing a user can act on.
-    warnings.filterwarnings("ignore", message=r"Creating \w+WeightUpdater", category=DeprecationWarning)
+    _hide_torchrl_internal_deprecations()
     parser = build_parser()
     # parse_known_args, not a nargs="*" positional: it lets overrides sit before or after
     # --config, which argparse's positional matching cannot.

@@ -20,6 +20,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from probe.checkpoint import atomic_write_json
 from probe.envs.factory import EnvConfig
+from probe.policies.locomotion import load_locomotion_policy
 from probe.policies.navigation import load_navigation_policy
 from recipes.train_navigation import build_navigation_env
 from probe.seeding import seed_everything
@@ -80,6 +81,7 @@ def evaluate(env, actor, max_steps: int, dt: float) -> dict:
 def main(cfg: Config) -> None:
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
+    load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
     results = {}
     for k, (pid, path) in enumerate(cfg.policies.items()):
         policy, meta = load_navigation_policy(path)

@@ -23,7 +23,9 @@ def check_error(r, *needles):
     lines = r.stderr.strip().splitlines()
     last = lines[-1]
     assert "error:" in last, r.stderr
-    # argparse puts its usage line before the error; our own errors are the only line.
+    # argparse puts its usage line before the error; `probe run` announces where it wrote the resolved
+    # config before the recipe starts; otherwise our own errors are the only line.
+    lines = [l for l in lines if not l.startswith("probe: running recipe")]
     assert len(lines) == 1 or lines[0].startswith("usage:"), r.stderr
     for n in needles:
         assert n in last, (n, last)
