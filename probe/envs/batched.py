@@ -30,9 +30,10 @@ class BatchedScenes:
         task: the composer task that builds the scene and samples episodes.
         num_envs: B.
         nthread: C threads stepping the scenes (2 on the project's 2-core machines).
+        chunk_size: scenes a thread takes at a time (None: MuJoCo's default, B / (10 nthread)).
     """
 
-    def __init__(self, task: ProbeTask, num_envs: int, nthread: int = 2):
+    def __init__(self, task: ProbeTask, num_envs: int, nthread: int = 2, chunk_size: int | None = None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.task = task
@@ -44,6 +45,7 @@ class BatchedScenes:
         self.nthread = max(1, min(nthread, num_envs))
         self._datas = [mujoco.MjData(self.nominal) for _ in range(self.nthread)]
         self._rollout = rollout.Rollout(nthread=self.nthread)
+        self.chunk_size = chunk_size
         self.nstate = mujoco.mj_stateSize(self.nominal, _STATE)
         m = self.nominal
         self._qpos = slice(1, 1 + m.nq)
@@ -122,7 +124,8 @@ class BatchedScenes:
         self._ctrl[:] = ctrl[:, None, :]
         t0 = self.state[:, 0].copy()
         self._rollout.rollout(self.models, self._datas, self.state, self._ctrl, nstep=self.substeps,
-                              state=self._out_state, sensordata=self._out_sensor, skip_checks=True)
+                              state=self._out_state, sensordata=self._out_sensor, skip_checks=True,
+                              chunk_size=self.chunk_size)
         new = self._out_state[:, -1]
         # MuJoCo resets a diverging mjData to qpos0 and restarts its clock: a time that did not
         # advance by the control step, or anything non-finite, marks a blow-up.
