@@ -1,7 +1,7 @@
 # probe run collect --config collect_cpu
 # A small dataset on a 2-core machine (~1-2 min): 2 worker processes x 8 scenes, the scripted
 # stand-in controller (probe.data.scripted) until trained pi_nav checkpoints exist.
-output_dir: outputs/collect
+output_dir: data/collect_cpu
 seed: 0
 env:
   task: navigation

@@ -4,7 +4,7 @@
 # output_dir (a shared filesystem); with ray_address null a local cluster of `workers` CPUs starts.
 # The three policies are scripted stand-ins with different lateral biases; replace them by the
 # trained pi_nav checkpoints, e.g. {id: nav_a, controller: "package.module:factory", checkpoint: path}.
-output_dir: outputs/collect_large
+output_dir: data/collect_large
 seed: 0
 env:
   task: navigation
