@@ -86,11 +86,12 @@ class Recipe:
 # Keep sorted roughly in pipeline order; `probe ls` shows them in this order.
 RECIPES: tuple[Recipe, ...] = (
     Recipe("rollout", configs=("rollout_cpu",), summary="roll out sampled scenes with a controller and report"),
-    Recipe("train_locomotion", configs=("train_locomotion_cpu",),
+    Recipe("train_locomotion", configs=("train_locomotion_cpu", "train_locomotion_large"),
            summary="PPO for the locomotion policy pi_loc (resumable)"),
     Recipe("eval_locomotion", configs=("eval_locomotion_cpu",),
            summary="tracking, fall and push-fall rates of pi_loc or the scripted trot"),
-    Recipe("train_navigation", configs=("train_navigation_cpu_1", "train_navigation_cpu_2", "train_navigation_cpu_3"),
+    Recipe("train_navigation", configs=("train_navigation_cpu_1", "train_navigation_cpu_2", "train_navigation_cpu_3",
+                                         "train_navigation_large_1"),
            summary="PPO for a navigation policy pi_nav over the frozen pi_loc (resumable)"),
     Recipe("collect", configs=("collect_cpu", "collect_large"),
            summary="collect, store and curate the ORM trajectory dataset (resumable; processes or Ray)"),
