@@ -32,3 +32,33 @@ def test_policy_outputs_stay_in_the_command_range():
         out = pol.actor(td)
     assert out["command"].abs().max() <= 0.4
     assert pol.critic(td)["state_value"].shape == (64, 1)
+
+
+import os
+
+import pytest
+
+_SHIPPED = os.path.join(os.path.dirname(__file__), "..", "..", "probe", "checkpoints")
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(_SHIPPED, "navigation", "nav1.pt")),
+                    reason="no shipped π_nav checkpoint in this checkout")
+@pytest.mark.parametrize("policy_id", ["nav1", "nav2", "nav3"])
+def test_shipped_policy_reaches_the_goal_in_an_empty_corridor(policy_id):
+    from probe.envs.factory import EnvConfig
+    from probe.policies.navigation import load_navigation_policy
+    from recipes.train_navigation import build_navigation_env
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    policy, _ = load_navigation_policy(os.path.join(_SHIPPED, "navigation", f"{policy_id}.pt"))
+    env, _, _ = build_navigation_env(EnvConfig(task="navigation", num_envs=2, nthread=1, difficulty=["empty"]),
+                                     os.path.join(_SHIPPED, "locomotion", "pi_loc.pt"), policy.config, seed=5)
+    td = env.reset()
+    reached = torch.zeros(2, dtype=torch.bool)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(int(30 / 0.04)):  # 30 s
+            td = env.step(policy.actor(td))["next"]
+            reached |= td["success"].squeeze(-1)
+            if reached.all():
+                break
+    assert reached.all()
