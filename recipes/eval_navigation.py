@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from probe.checkpoint import atomic_write_json
+from probe.checkpoint import atomic_write_json, save_checkpoint
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import load_locomotion_policy
 from probe.policies.navigation import load_navigation_policy
@@ -38,6 +38,9 @@ class Config:
     episodes: int = 200
     time_limit: float = 60.0
     nthread: int = 2
+    # Write each evaluated policy as <ship_dir>/<id>.pt with <id>.manifest.json (training meta + these
+    # figures): how the package's shipped navigation checkpoints are made.
+    ship_dir: str = ""
 
 
 def evaluate(env, actor, max_steps: int, dt: float) -> dict:
@@ -55,13 +58,14 @@ def evaluate(env, actor, max_steps: int, dt: float) -> dict:
     # Reference box: the first static box present, else the movable one.
     ref = torch.where((present & static).any(-1), (present & static).float().argmax(-1), present.float().argmax(-1))
     ref_xy = ob["pose"][torch.arange(b), ref, :2]
+    has_box = present.any(-1)  # an empty corridor has no side to pass on
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(max_steps):
             td = env.step(actor(td))
             nxt = td["next"]
             done = nxt["done"].squeeze(-1) & active
             touched |= active & nxt["obstacles", "touched"].any(-1)
-            passing = active & torch.isnan(side) & (nxt["pose"][:, 0] > ref_xy[:, 0])
+            passing = active & has_box & torch.isnan(side) & (nxt["pose"][:, 0] > ref_xy[:, 0])
             side = torch.where(passing, (nxt["pose"][:, 1] > ref_xy[:, 1]).float(), side)
             success |= done & nxt["success"].squeeze(-1)
             fell |= done & nxt["terminated"].squeeze(-1) & ~nxt["success"].squeeze(-1)
@@ -93,5 +97,15 @@ def main(cfg: Config) -> None:
             dt = env.base_env.dt
             results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt)
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
+        if cfg.ship_dir:
+            os.makedirs(cfg.ship_dir, exist_ok=True)
+            manifest = {k: meta.get(k) for k in ("recipe", "git_commit", "seed", "frames", "wall_s", "iteration",
+                                                 "policy_id")}
+            manifest.update({"training_config": meta.get("config"), "evaluation": results[pid],
+                             "evaluation_config": asdict(cfg), "source_checkpoint": path})
+            save_checkpoint(os.path.join(cfg.ship_dir, f"{pid}.pt"), "navigation", {"policy": policy.config_dict()},
+                            {"policy": policy.state_dict()}, manifest)
+            atomic_write_json(os.path.join(cfg.ship_dir, f"{pid}.manifest.json"), manifest, default=str)
+            print(f"shipped {cfg.ship_dir}/{pid}.pt")
     os.makedirs(cfg.output_dir, exist_ok=True)
     atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), results)
