@@ -1,11 +1,12 @@
 # probe run collect --config collect_cpu
-# A small dataset on a 2-core machine (~1-2 min): 2 worker processes x 8 scenes, the scripted
-# stand-in controller (probe.data.scripted) until trained pi_nav checkpoints exist.
+# The CPU-sized ORM dataset: 2 worker processes x 32 scenes; ~7k trajectories/h on 2 cores
+# (measured: 128 in 63 s while other training ran niced), so 16k take ~2.3 h; resumable.
+# Policies: the scripted stand-in (probe.data.scripted) until the trained pi_nav checkpoints ship.
 output_dir: data/collect_cpu
 seed: 0
 env:
   task: navigation
-  num_envs: 8
+  num_envs: 32
   nthread: 1
   difficulty: [easy, medium, hard]
   time_limit: 60.0
@@ -16,7 +17,7 @@ policies:
     checkpoint: null
     weight: 1.0
     params: {}
-n_trajectories: 64
+n_trajectories: 16000
 record_every: 2
 shard_size: 16
 workers: 2
