@@ -29,7 +29,7 @@ from probe.checkpoint import atomic_write_json, save_checkpoint
 from probe.envs.arena import Corridor
 from probe.envs.go1 import PDGains
 from probe.envs.scenes import Scene
-from probe.envs.tasks import CommandConfig, DomainRandomization, Episode, Locomotion
+from probe.envs.tasks import CommandConfig, DomainRandomization, Locomotion
 from probe.envs.torchrl_env import ProbeEnv
 from probe.policies.gait import TrotGait
 from probe.policies.locomotion import LocoPolicyConfig, load_locomotion_policy, loc_transforms

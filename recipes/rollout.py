@@ -7,7 +7,6 @@ windows), and writes ``summary.json`` and the rollout TensorDict (``rollout.pt``
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from typing import Literal

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import copy
+
+import mujoco
 import numpy as np
-from dm_control import composer, mjcf
+from dm_control import composer
 
 from probe.envs.arena import Corridor, CorridorConfig, FlatGround, PhysicsOptions
-from probe.envs.go1 import DEFAULT_JOINT_POS, FOOT_GEOMS, Go1, PDGains
+from probe.envs.go1 import Go1, PDGains
 from probe.envs.labels import LabelConfig
 from probe.envs.layout import SceneLayout
 from probe.envs.props import Box
@@ -234,8 +237,6 @@ class ProbeTask(composer.Task):
     def _robot_body_ids(self, model):
         ids = getattr(self, "_robot_ids", None)
         if ids is None:
-            import mujoco
-
             root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self._walker.root_body.full_identifier)
             ids = np.array([b for b in range(model.nbody) if self._is_descendant(model, b, root)])
             self._robot_ids = ids
@@ -252,8 +253,6 @@ class ProbeTask(composer.Task):
     # ------------------------------------------------------------------ composer hooks
     def after_compile(self, physics, random_state):
         self._layout = self.layout_for(physics.model.ptr)
-        import copy
-
         self._nominal = copy.deepcopy(physics.model.ptr)
 
     def initialize_episode(self, physics, random_state):
@@ -334,9 +333,7 @@ class Locomotion(ProbeTask):
 
     def sample_scene(self, random_state):
         if self.difficulty is None:
-            from probe.envs.scenes import _empty
-
-            return _empty("none", self._n_movable, self._n_static, self.scene_config)
+            return sample_scene("empty", random_state, self.scene_config, self._n_movable, self._n_static)
         return sample_scene(self.difficulty, random_state, self.scene_config, self._n_movable, self._n_static)
 
     def sample_command(self, random_state) -> np.ndarray:

@@ -61,7 +61,6 @@ model does properly.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch

@@ -50,7 +50,7 @@ from typing import Callable, Literal, Mapping, Sequence
 import mujoco
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 

@@ -1,6 +1,4 @@
-import os
 
-import mujoco
 import numpy as np
 import pytest
 from dm_control import composer, mjcf

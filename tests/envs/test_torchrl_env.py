@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from probe.envs import DomainRandomization, make_env

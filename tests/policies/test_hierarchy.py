@@ -1,5 +1,4 @@
 import torch
-from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from probe.envs import DomainRandomization, make_env

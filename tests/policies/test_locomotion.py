@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
 from probe.checkpoint import CheckpointError, save_checkpoint
-from probe.envs import DomainRandomization, make_env
+from probe.envs import make_env
 from probe.policies.gait import trot_offsets
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig, load_locomotion_policy, loc_transforms
 

@@ -1,7 +1,6 @@
 import os
 from dataclasses import asdict
 
-import torch
 
 from probe.checkpoint import save_checkpoint
 from probe.envs.factory import EnvConfig
