@@ -1,7 +1,9 @@
 # probe run collect --config collect_cpu
 # The CPU-sized ORM dataset: 2 worker processes x 32 scenes; ~7k trajectories/h on 2 cores
 # (measured: 128 in 63 s while other training ran niced), so 16k take ~2.3 h; resumable.
-# Policies: the scripted stand-in (probe.data.scripted) until the trained pi_nav checkpoints ship.
+# Policies: the scripted stand-in (probe.data.scripted) until the trained pi_nav checkpoints ship;
+# then one entry per policy:  {id: nav1, controller: "probe.policies.controller:make_hierarchy_controller",
+#                              checkpoint: probe/checkpoints/navigation/nav1.pt, weight: 1.0, params: {}}
 output_dir: data/collect_cpu
 seed: 0
 env:
