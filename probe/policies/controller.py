@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from probe.policies.hierarchy import COMMAND_LIMIT, NAV_OBS_DIM, nav_observation
-from probe.policies.locomotion import _Q0, PROPRIO_DIM, LocoPolicy, load_locomotion_policy
+from probe.policies.locomotion import _Q0, PROPRIO_DIM, LocoPolicy, load_locomotion_policy, loc_observation
 from probe.policies.navigation import NavPolicy, load_navigation_policy
 
 __all__ = ["HierarchyController", "make_hierarchy_controller"]
@@ -79,12 +79,11 @@ class HierarchyController(TensorDictModuleBase):
                 nav_td.set("nav_history", nav_buf[:, self.taps].flatten(1))
                 new = self.nav.actor(nav_td)["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
                 command = torch.where(due[:, None], new, command)
-            # π_loc's inputs as loc_transforms builds them; "command" in its observation is the env's
-            # (the command it last received), the trot prior reads the new one, as in NavigationEnv.
+            # π_loc's inputs as loc_transforms and NavigationEnv build them.
             proprio = torch.cat([td["gravity"], td["joint_pos"] - _Q0, 0.05 * td["joint_vel"], td["prev_action"]], -1)
             loc_hist = torch.cat([loc_hist[:, PROPRIO_DIM:], proprio], -1)
             loc_td = td.empty()
-            loc_td.update({"loc_history": loc_hist, "loc_obs": torch.cat([proprio, 2.5 * td["command"], td["clock"]], -1),
+            loc_td.update({"loc_history": loc_hist, "loc_obs": loc_observation(proprio, command, td["clock"]),
                            "clock": td["clock"], "command": command})
             action = self.loc.policy(loc_td)["action"]
         td.set("command", command)

@@ -18,6 +18,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from probe.policies.locomotion import loc_observation
+
 __all__ = ["NavigationEnv", "NAV_OBS_DIM", "LOW_LEVEL_KEYS", "nav_observation"]
 
 NAV_OBS_DIM = 8
@@ -110,6 +112,10 @@ class NavigationEnv(EnvBase):
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             for _ in range(self.decimation):
                 inner.set("command", command)
+                if "loc_proprio" in inner.keys():
+                    # loc_transforms built π_loc's observation with the command the env last received;
+                    # π_loc must see the one it is about to track.
+                    inner.set("loc_obs", loc_observation(inner["loc_proprio"], command, inner["clock"]))
                 inner = self.loc_policy(inner)
                 nxt = self.base.step(inner)["next"]
                 r = nxt["reward"]

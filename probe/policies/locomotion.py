@@ -34,7 +34,7 @@ from probe.envs.go1 import DEFAULT_JOINT_POS
 from probe.envs.tasks import PRIVILEGED_DIM
 from probe.policies.gait import TrotParams, trot_offsets
 
-__all__ = ["LocoPolicyConfig", "LocoInputs", "loc_transforms", "LocoPolicy", "PROPRIO_DIM", "OBS_DIM", "CRITIC_DIM"]
+__all__ = ["LocoPolicyConfig", "LocoInputs", "loc_observation", "loc_transforms", "LocoPolicy", "PROPRIO_DIM", "OBS_DIM", "CRITIC_DIM"]
 
 PROPRIO_DIM = 3 + 12 + 12 + 12
 OBS_DIM = PROPRIO_DIM + 3 + 8
@@ -64,6 +64,11 @@ class LocoPolicyConfig:
                           action_scale=self.action_scale)
 
 
+def loc_observation(proprio: torch.Tensor, command: torch.Tensor, clock: torch.Tensor) -> torch.Tensor:
+    """π_loc's observation (..., 50) = [proprio (39), 2.5 · command (3), clock (8)]."""
+    return torch.cat([proprio, 2.5 * command, clock], -1)
+
+
 class LocoInputs(Transform):
     """Builds π_loc's normalised inputs from a :class:`~probe.envs.ProbeEnv`'s observations."""
 
@@ -73,7 +78,7 @@ class LocoInputs(Transform):
     def _call(self, td: TensorDictBase) -> TensorDictBase:
         q0 = _Q0.to(td.device) if td.device is not None else _Q0
         proprio = torch.cat([td["gravity"], td["joint_pos"] - q0, 0.05 * td["joint_vel"], td["prev_action"]], -1)
-        obs = torch.cat([proprio, 2.5 * td["command"], td["clock"]], -1)
+        obs = loc_observation(proprio, td["command"], td["clock"])
         critic = torch.cat([obs, td["privileged"], 2.0 * td["base_lin_vel"], 0.25 * td["base_ang_vel"],
                             td["base_height"], td["foot_contact"]], -1)
         td.set("loc_proprio", proprio)
