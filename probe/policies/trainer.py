@@ -122,12 +122,12 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
             if "reward_terms" in nxt.keys():
                 for k in nxt["reward_terms"].keys():
                     log[f"reward/{k}"] = float(nxt["reward_terms", k].mean())
-            if batch_log is not None:
-                log.update(batch_log(data))
+            extra = batch_log(data) if batch_log is not None else {}
+            log.update(extra)
             for lg in loggers:
                 for k, v in log.items():
                     lg.log_scalar(k, v, step=frames)
-            bar.set_postfix({k: f"{log[k]:.3g}" for k in list(batch_log(data))[:3]} if batch_log else {},
+            bar.set_postfix({k: f"{v:.3g}" for k, v in list(extra.items())[:3]},
                             kl=f"{log['kl']:.3f}", lr=f"{updater.lr:.1e}")
         bar.update(1)
         t_prev = time.time()
