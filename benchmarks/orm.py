@@ -154,10 +154,12 @@ def main() -> None:
             res[f"train_tokens_per_s_{name}_{amp}"] = round(tps, 1)
             rows.append((f"train {name} {amp}", f"B={batch[name]} T={args.seq}", f"{tps:,.0f} tokens/s"))
 
-    # fp32 is exact (the headline number); bf16/int8 are the fast weight modes; the "1t"
-    # variants run the step on one intra-op thread (see StreamingORM(num_threads=...)).
+    # fp32 is exact (the headline number, StreamingORM's defaults: num_threads="auto" runs the
+    # CPU size on one thread); bf16/int8 are the fast weight modes; the "1t" variants force one
+    # intra-op thread, the "2t" one all the process's threads.
     variants = {
         "": dict(precision="fp32"),
+        "_2t": dict(precision="fp32", num_threads=None),
         "_bf16": dict(precision="bf16"),
         "_int8": dict(precision="int8"),
         "_1t": dict(precision="fp32", num_threads=1),
@@ -169,7 +171,8 @@ def main() -> None:
         ms = stream_ms(net, variants, budget_s=12.0)
         for label, kwargs in variants.items():
             res[f"stream_ms_{name}{label}"] = round(ms[label], 3)
-            mode = f"{kwargs['precision']}" + (", 1 thread" if "num_threads" in kwargs else "")
+            threads = {1: ", 1 thread", None: f", {args.threads} threads"}.get(kwargs.get("num_threads", "auto"), "")
+            mode = f"{kwargs['precision']}{threads}"
             rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1", f"{ms[label]:.3f} ms/step"))
         r = recompute_ms(net, reps=3, budget_s=5.0)
         res[f"recompute_ms_{name}"] = round(r, 2)

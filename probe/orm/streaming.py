@@ -147,9 +147,10 @@ class StreamingORM(TensorDictModuleBase):
         precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc).
         kv_dtype: dtype of the key/value cache; default float32 for ``"fp32"``, bfloat16 for
             the fast modes (halves the attention's memory traffic).
-        num_threads: intra-op threads during a step (restored after it): an int, None
-            (default: the process setting), or ``"auto"``: 1 thread when a block's weights
-            are under 1 MB, where thread synchronisation can cost more than it saves.
+        num_threads: intra-op threads during a step (restored after it): an int, None (the
+            process setting), or ``"auto"`` (default): 1 thread when a block's weights are under
+            1 MB (the CPU size), where thread synchronisation costs more than it saves, else
+            the process setting.
         reset_key: key of a (B,) or (B, 1) bool reset flag, or None.
         in_keys, out_keys: default to those of ``orm`` (an ``ORM``) or the channel names and
             :data:`~probe.orm.DEFAULT_OUT_KEYS` (an ``ORMNet``).
@@ -177,7 +178,7 @@ class StreamingORM(TensorDictModuleBase):
         context: int | None = None,
         precision: str = "fp32",
         kv_dtype: torch.dtype | None = None,
-        num_threads: int | str | None = None,
+        num_threads: int | str | None = "auto",
         reset_key: NestedKey | None = "is_init",
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,

@@ -1,9 +1,7 @@
 # probe run collect --config collect_cpu
-# The CPU-sized ORM dataset: 2 worker processes x 32 scenes; ~7k trajectories/h on 2 cores
-# (measured: 128 in 63 s while other training ran niced), so 16k take ~2.3 h; resumable.
-# Policies: the scripted stand-in (probe.data.scripted) until the trained pi_nav checkpoints ship;
-# then one entry per policy:  {id: nav1, controller: "probe.policies.controller:make_hierarchy_controller",
-#                              checkpoint: probe/checkpoints/navigation/nav1.pt, weight: 1.0, params: {}}
+# The CPU-sized ORM dataset from the three shipped pi_nav policies (pi_nav over pi_loc, 50 Hz,
+# recorded at 25 Hz): 2 worker processes x 32 scenes, one core each; resumable (the same command
+# continues a killed run). Output in data/collect_cpu (kept out of git).
 output_dir: data/collect_cpu
 seed: 0
 env:
@@ -14,12 +12,22 @@ env:
   time_limit: 60.0
 difficulty_weights: {easy: 1.0, medium: 1.0, hard: 1.0}
 policies:
-  - id: scripted
-    controller: scripted
-    checkpoint: null
+  - id: nav1
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav1.pt
     weight: 1.0
     params: {}
-n_trajectories: 16000
+  - id: nav2
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav2.pt
+    weight: 1.0
+    params: {}
+  - id: nav3
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav3.pt
+    weight: 1.0
+    params: {}
+n_trajectories: 10000
 record_every: 2
 shard_size: 16
 workers: 2

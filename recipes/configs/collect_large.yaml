@@ -1,9 +1,7 @@
 # probe run collect --config collect_large
-# The paper-scale dataset (180K trajectories before curation, 3 navigation policies) as Ray
+# The paper-scale dataset (180K trajectories before curation, the 3 shipped pi_nav policies) as Ray
 # tasks: set ray_address=auto (or host:port) to join a running cluster, whose nodes must all see
 # output_dir (a shared filesystem); with ray_address null a local cluster of `workers` CPUs starts.
-# The three policies are scripted stand-ins with different lateral biases; replace them by the
-# trained pi_nav checkpoints, e.g. {id: nav_a, controller: "package.module:factory", checkpoint: path}.
 output_dir: data/collect_large
 seed: 0
 env:
@@ -14,21 +12,21 @@ env:
   time_limit: 60.0
 difficulty_weights: {easy: 1.0, medium: 1.0, hard: 1.0}
 policies:
-  - id: scripted_wide
-    controller: scripted
-    checkpoint: null
+  - id: nav1
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav1.pt
     weight: 1.0
-    params: {lateral: 0.7}
-  - id: scripted_center
-    controller: scripted
-    checkpoint: null
+    params: {}
+  - id: nav2
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav2.pt
     weight: 1.0
-    params: {lateral: 0.2}
-  - id: scripted_fast
-    controller: scripted
-    checkpoint: null
+    params: {}
+  - id: nav3
+    controller: "probe.policies.controller:make_hierarchy_controller"
+    checkpoint: probe/checkpoints/navigation/nav3.pt
     weight: 1.0
-    params: {speed: [0.35, 0.4], stall_window_s: 3.0}
+    params: {}
 n_trajectories: 180000
 record_every: 2
 shard_size: 512

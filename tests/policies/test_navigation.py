@@ -41,10 +41,10 @@ import pytest
 _SHIPPED = os.path.join(os.path.dirname(__file__), "..", "..", "probe", "checkpoints")
 
 
-@pytest.mark.skipif(not os.path.exists(os.path.join(_SHIPPED, "navigation", "nav1.pt")),
-                    reason="no shipped π_nav checkpoint in this checkout")
 @pytest.mark.parametrize("policy_id", ["nav1", "nav2", "nav3"])
 def test_shipped_policy_reaches_the_goal_in_an_empty_corridor(policy_id):
+    if not os.path.exists(os.path.join(_SHIPPED, "navigation", f"{policy_id}.pt")):
+        pytest.skip(f"no shipped π_nav checkpoint {policy_id}.pt in this checkout")
     from probe.envs.factory import EnvConfig
     from probe.policies.navigation import load_navigation_policy
     from recipes.train_navigation import build_navigation_env

@@ -1,0 +1,136 @@
+"""Whole-hierarchy throughput (π_nav over π_loc over ProbeEnv, batched) against raw MuJoCo.
+
+    python benchmarks/hierarchy.py [--batch 64] [--nav-steps 150] [--rounds 3] [--nav CKPT]
+
+1. Builds the navigation hierarchy of the training recipe on Hard scenes: ``NavigationEnv``
+   (2 steps of the 50 Hz ``ProbeEnv`` with π_loc per 25 Hz step) under π_nav, deterministic.
+2. Runs it for ``--nav-steps`` steps at B = 1 (recording the joint targets π_loc sends to scene 0)
+   and at B = ``--batch`` (2 C threads for the physics, 1 torch thread for both networks).
+3. Raw MuJoCo: one MjData of scene 0, replaying the recorded targets with
+   ``mj_step(nstep=substeps)`` per control step, one core.
+Each hierarchy rate is given as nav steps/s and as a ratio of its 50 Hz control steps/s to
+2 x the raw single-core rate (the 2-core ceiling of the physics alone). Rounds are interleaved
+and medians reported, since these machines are noisy; the last line is a JSON object.
+The shipped checkpoints are used when present; without them untrained networks of the same
+sizes run (the cost is the same, the motion is not).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import mujoco
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
+
+from probe.envs.factory import EnvConfig, build_env
+from probe.envs.go1 import DEFAULT_JOINT_POS
+from probe.policies.hierarchy import NavigationEnv
+from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig, load_locomotion_policy, loc_transforms
+from probe.policies.navigation import NavPolicy, NavPolicyConfig, load_navigation_policy, nav_transforms
+
+LOC = "probe/checkpoints/locomotion/pi_loc.pt"
+NAV = "probe/checkpoints/navigation/nav1.pt"
+
+
+class RecordTargets(TensorDictModuleBase):
+    """π_loc, also keeping scene 0's action of every call (the joint targets of the raw replay)."""
+
+    def __init__(self, policy):
+        super().__init__()
+        self.policy, self.in_keys, self.out_keys = policy, policy.in_keys, policy.out_keys
+        self.actions: list[torch.Tensor] = []
+
+    def forward(self, td):
+        td = self.policy(td)
+        self.actions.append(td["action"][0].clone())
+        return td
+
+
+def load_networks(nav_path: str):
+    loc = load_locomotion_policy(LOC)[0] if os.path.exists(LOC) else LocoPolicy(LocoPolicyConfig())
+    nav = load_navigation_policy(nav_path)[0] if os.path.exists(nav_path) else None
+    return loc, nav
+
+
+def hierarchy(batch: int, loc, nav, nthread: int, record: bool = False):
+    cfg = EnvConfig(task="navigation", num_envs=batch, nthread=nthread, difficulty=["hard"], time_limit=60.0,
+                    domain_randomization=False)
+    probe_env = build_env(cfg, seed=0)
+    low = RecordTargets(loc.policy) if record else loc.policy
+    nav = nav if nav is not None else NavPolicy(NavPolicyConfig(), n_slots=probe_env.n_slots)
+    base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
+    env = TransformedEnv(NavigationEnv(base, low), nav_transforms(nav.config))
+    return env, probe_env, low, nav.actor
+
+
+def hierarchy_rate(batch, loc, nav, steps, nthread):
+    env, _, _, actor = hierarchy(batch, loc, nav, nthread)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        env.rollout(2, actor, break_when_any_done=False)  # warm-up: first calls allocate
+        t = time.perf_counter()
+        env.rollout(steps, actor, break_when_any_done=False)
+    return batch * steps / (time.perf_counter() - t)
+
+
+def record(loc, nav, steps):
+    env, probe_env, low, actor = hierarchy(1, loc, nav, 1, record=True)
+    sim = probe_env.sim
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        model = sim.models[0]
+        data = mujoco.MjData(model)
+        mujoco.mj_setState(model, data, sim.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        low.actions.clear()
+        env.rollout(steps, actor, break_when_any_done=False, auto_reset=False, tensordict=td)
+    ctrl = DEFAULT_JOINT_POS + probe_env._scale * torch.stack(low.actions).numpy().astype(np.float64)
+    return model, data, ctrl, sim.substeps
+
+
+def raw_rate(model, data0, ctrl, substeps):
+    data = mujoco.MjData(model)
+    mujoco.mj_copyData(data, model, data0)
+    t = time.perf_counter()
+    for c in ctrl:
+        data.ctrl[:] = c
+        mujoco.mj_step(model, data, nstep=substeps)
+    return len(ctrl) / (time.perf_counter() - t)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--nav-steps", type=int, default=150, help="25 Hz steps per measurement")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--nav", default=NAV, help="π_nav checkpoint (untrained network when missing)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    loc, nav = load_networks(args.nav)
+    model, data0, ctrl, substeps = record(loc, nav, args.nav_steps)
+    rounds = []
+    for _ in range(args.rounds):
+        raw = raw_rate(model, data0, ctrl, substeps)
+        rounds.append((raw, hierarchy_rate(1, loc, nav, args.nav_steps, 1),
+                       hierarchy_rate(args.batch, loc, nav, args.nav_steps, 2)))
+    raw, one, batched = (float(np.median([r[i] for r in rounds])) for i in range(3))
+    # A nav step is 2 control steps; the ceiling is 2 cores of raw physics.
+    r1 = float(np.median([2 * r[1] / (2 * r[0]) for r in rounds]))
+    rb = float(np.median([2 * r[2] / (2 * r[0]) for r in rounds]))
+    trained = "shipped" if nav is not None else "untrained (no shipped pi_nav)"
+    print(f"Hard scenes, {args.nav_steps} nav steps of 40 ms (2 control steps of {substeps} substeps); "
+          f"pi_nav {trained}; medians over {args.rounds} interleaved rounds")
+    print(f"{'what':<36}{'nav steps/s':>12}{'control steps/s':>17}{'ratio to 2x raw':>17}")
+    print(f"{'raw MuJoCo, 1 core':<36}{raw / 2:>12.0f}{raw:>17.0f}{0.5:>17.3f}")
+    print(f"{'hierarchy B=1':<36}{one:>12.0f}{2 * one:>17.0f}{r1:>17.3f}")
+    print(f"{f'hierarchy B={args.batch}, 2 threads':<36}{batched:>12.0f}{2 * batched:>17.0f}{rb:>17.3f}")
+    print(json.dumps({"raw_control_steps_per_s": round(raw, 1), "nav_steps_per_s_b1": round(one, 1),
+                      "nav_steps_per_s_batched": round(batched, 1), "batch": args.batch, "rounds": args.rounds,
+                      "ratio_b1": round(r1, 3), "ratio_batched": round(rb, 3), "pi_nav": trained}))
+
+
+if __name__ == "__main__":
+    main()
