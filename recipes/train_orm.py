@@ -44,6 +44,9 @@ class Config:
     batch_size: int = 16
     max_len: int = 750  # steps at 25 Hz (30 s) from the start of each trajectory
     steps_per_epoch: int = 0  # 0: one pass over the training split
+    # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
+    # count the wall time already spent.
+    max_wall_minutes: float = 0.0
     lr: float = 1e-4
     plateau_factor: float = 0.5
     plateau_patience: int = 5
@@ -157,11 +160,15 @@ def main(cfg: Config) -> None:
         save_checkpoint(ckpt, "orm_train", arch, {"orm": orm.state_dict(), "optim": optim.state_dict(),
                                                   "sched": sched.state_dict(), "rng": rng_state()}, meta)
         save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra={**meta, "validation": val})
-    metrics = {"epochs": cfg.epochs, "wall_s": time.time() - t0, "validation": val}
+        if cfg.max_wall_minutes and time.time() - t0 >= 60.0 * cfg.max_wall_minutes and epoch + 1 < cfg.epochs:
+            print(f"stopping after epoch {epoch + 1} of {cfg.epochs}: max_wall_minutes={cfg.max_wall_minutes} reached")
+            break
+    epochs_done = epoch + 1 if val else epoch
+    metrics = {"epochs": epochs_done, "epochs_configured": cfg.epochs, "wall_s": time.time() - t0, "validation": val}
     atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), metrics)
     if cfg.ship_dir:
         os.makedirs(cfg.ship_dir, exist_ok=True)
-        extra = {**manifest, "epochs": cfg.epochs, "wall_s": metrics["wall_s"], "validation": val}
+        extra = {**manifest, "epochs": epochs_done, "wall_s": metrics["wall_s"], "validation": val}
         save_orm_checkpoint(os.path.join(cfg.ship_dir, "orm.pt"), orm, extra=extra)
         atomic_write_json(os.path.join(cfg.ship_dir, "manifest.json"), extra, default=str)
         print(f"shipped {cfg.ship_dir}/orm.pt")

@@ -28,3 +28,14 @@ def test_trains_checkpoints_and_resumes(tmp_path):
     after = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
     assert before["meta"]["epoch"] == 1 and after["meta"]["epoch"] == 2
     assert after["meta"]["step"] == before["meta"]["step"] + 2
+
+
+def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
+    out = str(tmp_path / "orm")
+    # A limit of ~0 s: the first epoch ends past it, so 1 of 3 epochs runs.
+    cfg = Config(output_dir=out, dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=3,
+                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1, max_wall_minutes=1e-9)
+    main(cfg)
+    metrics = json.load(open(os.path.join(out, "metrics.json")))
+    assert metrics["epochs"] == 1 and metrics["epochs_configured"] == 3
+    assert torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]["epoch"] == 1
