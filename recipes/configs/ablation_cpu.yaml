@@ -17,11 +17,13 @@ train:
     d_ff: 512
     decoder_hidden: 128
     context: 1500
-    autocast_dtype: bfloat16
-  epochs: 5
-  batch_size: 16
-  max_len: 750
-  lr: 0.0001
+    autocast_dtype: null
+  epochs: 10
+  batch_size: 8
+  max_len: 1500
+  lr: 0.0003
+  max_wall_minutes: 8.0  # per input set: 5 sets in ~45 min on one core, beside train_orm_cpu
+  torch_threads: 1
 eval:
   seed: 3000
   controller: policy

@@ -1,5 +1,9 @@
 # probe run train_orm --config train_orm_cpu
-# A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), bf16 autocast.
+# A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), float32: at this
+# size bf16 autocast trained at 0.7x the float32 rate on the 2-core machine (the casts cost more than
+# the small matmuls save; benchmarks/orm.py). Whole episodes (up to 60 s = 1500 steps at 25 Hz), so
+# the model sees every position the streaming ORM meets online. One torch thread: the ablation can
+# train beside it, and small matmuls gain little from a second thread.
 output_dir: outputs/train_orm_cpu
 seed: 0
 dataset_dir: data/collect_cpu
@@ -13,9 +17,11 @@ orm:
   decoder_hidden: 128
   n_slots: 3
   context: 1500
-  autocast_dtype: bfloat16
-epochs: 5
-batch_size: 16
-max_len: 750
-lr: 0.0001
+  autocast_dtype: null
+epochs: 30
+batch_size: 8
+max_len: 1500
+lr: 0.0003
+max_wall_minutes: 40.0
+torch_threads: 1
 resume: false
