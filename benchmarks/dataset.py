@@ -3,8 +3,9 @@
     python benchmarks/dataset.py [--trajectories 16] [--workers 2] [--num-envs 8] [--time-limit 60]
 
 1. Collects the same ``--trajectories`` episodes (same seed, so the same scenes and policies) with
-   the scripted stand-in controller, once with worker processes and once as Ray tasks on a local
-   cluster, into temp dirs; reports trajectories/hour and control steps/s of the collection phase
+   the three shipped π_nav policies over π_loc (``--policies shipped``, the default when they are
+   in the checkout) or the scripted stand-in (``--policies scripted``), once with worker processes
+   and once as Ray tasks on a local cluster, into temp dirs; reports trajectories/hour and control steps/s of the collection phase
    (worker start-up included, the driver's imports not), and the steady-state rate: the measured
    one divided by the share of scene-steps that belonged to a stored episode (a short run's
    scenes idle at its end, waiting for the longest episode; a large run's never do).
@@ -25,12 +26,24 @@ from pathlib import Path
 import torch
 
 from probe.data.collect import CollectionSpec, CurationConfig, collect
+from probe.data.controllers import PolicyConfig
 from probe.data.storage import TrajectoryDataset
 from probe.envs.factory import EnvConfig
 
 
+# Run from the repository root: the π_nav factory finds π_loc at its default relative path.
+NAV_CHECKPOINTS = [Path("probe/checkpoints/navigation") / f"nav{k}.pt" for k in (1, 2, 3)]
+
+
+def policies(kind: str) -> list[PolicyConfig]:
+    if kind == "scripted":
+        return [PolicyConfig(id="scripted", controller="scripted")]
+    return [PolicyConfig(id=c.stem, controller="probe.policies.controller:make_hierarchy_controller",
+                         checkpoint=str(c)) for c in NAV_CHECKPOINTS]
+
+
 def run(backend: str, root: Path, args) -> dict:
-    spec = CollectionSpec(
+    spec = CollectionSpec(policies=policies(args.policies),
         output_dir=str(root), seed=0,
         env=EnvConfig(num_envs=args.num_envs, nthread=1, difficulty=["easy", "medium", "hard"],
                       time_limit=args.time_limit),
@@ -85,9 +98,11 @@ def main():
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--window", type=int, default=64)
     p.add_argument("--skip-ray", action="store_true")
+    p.add_argument("--policies", choices=("shipped", "scripted"),
+                   default="shipped" if all(c.exists() for c in NAV_CHECKPOINTS) else "scripted")
     args = p.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="probe_dataset_bench_"))
-    result = {"cpus": os.cpu_count(), "trajectories": args.trajectories, "workers": args.workers,
+    result = {"cpus": os.cpu_count(), "policies": args.policies, "trajectories": args.trajectories, "workers": args.workers,
               "num_envs": args.num_envs, "time_limit_s": args.time_limit}
     try:
         backends = ["processes"] + ([] if args.skip_ray else ["ray"])
