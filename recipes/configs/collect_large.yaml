@@ -35,7 +35,11 @@ backend: ray
 ray_address: null
 curation:
   enabled: true
-  targets: {none: 1.0, direct_movable: 1.0, direct_static: 1.0, multi_static: 1.0,
-            movable_indirect_static: 1.0, movable_direct_static: 1.0, other: 0.0}
+  # Target shares of the contact modes (normalised). Equal shares would let the rarest mode set the
+  # size of the whole curated set: the policies almost never touch both static boxes of a Hard
+  # scene (multi_static, ~0.2 % of episodes), so it keeps about its natural share; no-contact
+  # episodes, the paper's most over-represented mode, are cut to 10 %.
+  targets: {none: 0.1, direct_movable: 0.2, direct_static: 0.15, multi_static: 0.002,
+            movable_indirect_static: 0.275, movable_direct_static: 0.275, other: 0.0}
 progress: true
 max_blowup_fraction: 0.5
