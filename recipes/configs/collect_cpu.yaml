@@ -37,8 +37,8 @@ curation:
   enabled: true
   # Target shares of the contact modes (normalised). Equal shares would let the rarest mode set the
   # size of the whole curated set: the policies almost never touch both static boxes of a Hard
-  # scene (multi_static, ~0.2 % of episodes), so it keeps about its natural share; no-contact
+  # scene (multi_static, ~0.1 % of episodes), so it keeps about its natural share; no-contact
   # episodes, the paper's most over-represented mode, are cut to 10 %.
-  targets: {none: 0.1, direct_movable: 0.2, direct_static: 0.15, multi_static: 0.002,
+  targets: {none: 0.1, direct_movable: 0.2, direct_static: 0.15, multi_static: 0.001,
             movable_indirect_static: 0.275, movable_direct_static: 0.275, other: 0.0}
 progress: true
