@@ -78,7 +78,7 @@ def validate(orm, loss_fn, buffer, n_batches: int, max_len: int) -> dict:
         pred = orm(batch.copy())["orm"]
         ob = batch["obstacles"]
         contact, mask = ob["contact"].bool() & batch["mask"][..., None], batch["mask"]
-        perm = first_contact_order(contact, mask)
+        perm = first_contact_order(contact, mask)[..., : pred["pose"].shape[-2]]  # the model's N first touched
         truth = torch.cat([ob["pose"], ob["size"]], -1)
         truth, contact = permute_slots(truth, perm, 2), permute_slots(contact, perm, 2)  # (B, T, N, ...)
         guess = torch.cat([pred["pose"], pred["size"]], -1)

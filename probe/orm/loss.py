@@ -45,6 +45,7 @@ from .config import ORMConfig
 from .normalization import normalize_targets, wrap_normalized_angle
 from .slots import first_contact_order, permute_slots
 
+
 __all__ = ["ORMLoss"]
 
 
@@ -187,14 +188,22 @@ class ORMLoss(LossModule):
         static_logit = self._get(td, k.static_logit, lead_T + (N,), "static_logit")
         pose_norm = self._get(td, k.pose_norm, lead_T + (N, 3), "pose_norm")
         size_norm = self._get(td, k.size_norm, lead_T + (N, 2), "size_norm")
-        contact = self._get(td, k.contact, lead_T + (N,), "contact").bool()
-        static = self._get(td, k.static, lead_T + (N,), "static")
-        pose = self._get(td, k.pose, lead_T + (N, 3), "pose")
-        size = self._get(td, k.size, lead_T + (N, 2), "size")
+        # The scene may have more obstacle slots M than the model (e.g. N_max = 2 on Hard scenes):
+        # with slots in first-contact order the model's N slots are the first N obstacles touched,
+        # and the later ones go unsupervised.
+        M = self._get(td, k.contact, None, "contact").shape[-1]
+        if M < N or (M > N and not self.reorder_slots):
+            raise ValueError(f"ORMLoss: the labels have {M} obstacle slots and the model {N}; "
+                             + ("need at least as many labelled slots" if M < N else "more labelled slots than "
+                                "the model's need reorder_slots=True (the first N obstacles touched are kept)"))
+        contact = self._get(td, k.contact, lead_T + (M,), "contact").bool()
+        static = self._get(td, k.static, lead_T + (M,), "static")
+        pose = self._get(td, k.pose, lead_T + (M, 3), "pose")
+        size = self._get(td, k.size, lead_T + (M, 2), "size")
         mask = self._get(td, k.mask, lead_T, "mask").bool()
 
         if self.reorder_slots:
-            perm = first_contact_order(contact, mask)
+            perm = first_contact_order(contact, mask)[..., :N]
             slot_dim = len(lead_T)
             contact, static, pose, size = (permute_slots(x, perm, slot_dim) for x in (contact, static, pose, size))
 

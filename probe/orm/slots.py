@@ -43,15 +43,17 @@ def permute_slots(x: torch.Tensor, perm: torch.Tensor, slot_dim: int) -> torch.T
     """Reorders ``x`` along ``slot_dim`` by ``perm``.
 
     Args:
-        x: (*lead, [T,] N, *feat) with N at ``slot_dim`` (non-negative).
-        perm: (*lead, N) from :func:`first_contact_order`; dims between ``lead`` and the
-            slot dim (e.g. time) are broadcast.
+        x: (*lead, [T,] M, *feat) with M at ``slot_dim`` (non-negative).
+        perm: (*lead, K) from :func:`first_contact_order` (K = M), or its first K < M entries:
+            the result then holds only those K slots. Dims between ``lead`` and the slot dim
+            (e.g. time) are broadcast.
     """
     n_lead = perm.dim() - 1
-    if slot_dim < n_lead or x.shape[slot_dim] != perm.shape[-1]:
+    K = perm.shape[-1]
+    if slot_dim < n_lead or x.shape[slot_dim] < K:
         raise ValueError(f"cannot permute dim {slot_dim} of shape {tuple(x.shape)} by perm of shape {tuple(perm.shape)}")
-    idx = perm.reshape(*perm.shape[:-1], *([1] * (slot_dim - n_lead)), perm.shape[-1], *([1] * (x.dim() - slot_dim - 1)))
-    return torch.gather(x, slot_dim, idx.expand(*x.shape[:slot_dim], x.shape[slot_dim], *x.shape[slot_dim + 1:]))
+    idx = perm.reshape(*perm.shape[:-1], *([1] * (slot_dim - n_lead)), K, *([1] * (x.dim() - slot_dim - 1)))
+    return torch.gather(x, slot_dim, idx.expand(*x.shape[:slot_dim], K, *x.shape[slot_dim + 1:]))
 
 
 def order_obstacles_by_first_contact(

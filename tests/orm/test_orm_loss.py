@@ -159,3 +159,45 @@ def test_bad_input_names_field():
     td["obstacles", "size"] = torch.zeros(1, 4, 2, 3)
     with pytest.raises(ValueError, match="'size'"):
         ORMLoss()(td)
+
+
+def _three_obstacle_labels(td):
+    """``td``'s labels with a third obstacle touched first (t=0..1) and obstacle 0 moved to slot 2."""
+    ob = td["obstacles"]
+    B, T = td.batch_size
+    contact = torch.zeros(B, T, 3, dtype=torch.bool)
+    contact[0, 0:2, 0] = True  # the new obstacle: first contact at t=0
+    contact[..., 2] = ob["contact"][..., 0]  # the old obstacle 0 (first contact t=1)
+    pose = torch.zeros(B, T, 3, 3)
+    pose[..., 0, :] = 0.5
+    pose[..., 2, :] = ob["pose"][..., 0, :]
+    size = torch.full((B, T, 3, 2), 0.4)
+    size[..., 2, :] = ob["size"][..., 0, :]
+    static = torch.ones(B, T, 3, dtype=torch.bool)
+    return contact, static, pose, size
+
+
+def test_more_labelled_slots_than_the_model_keeps_the_first_touched():
+    """N = 2 predicted slots on M = 3 labelled obstacles (N_max = 2 on a Hard scene): the loss is
+    the one of the labels reduced to the two obstacles touched first, in that order."""
+    td = _hand_batch()
+    contact, static, pose, size = _three_obstacle_labels(td)
+    wide = td.clone()
+    wide["obstacles"] = TensorDict({"contact": contact, "static": static, "pose": pose, "size": size}, td.batch_size)
+    narrow = td.clone()
+    order = [0, 2]  # first contacts at t=0 and t=1; obstacle 1 is never touched
+    narrow["obstacles"] = TensorDict({"contact": contact[..., order], "static": static[..., order],
+                                      "pose": pose[..., order, :], "size": size[..., order, :]}, td.batch_size)
+    loss = ORMLoss()
+    got, want = loss(wide), loss(narrow)
+    for key in ("loss_contact", "loss_static", "loss_pose", "loss_size"):
+        assert torch.allclose(got[key], want[key]), key
+
+
+def test_fewer_labelled_slots_than_the_model_is_an_error():
+    td = _hand_batch()
+    ob = td["obstacles"]
+    td["obstacles"] = TensorDict({k: ob[k][..., :1] if k in ("contact", "static") else ob[k][..., :1, :]
+                                  for k in ("contact", "static", "pose", "size")}, td.batch_size)
+    with pytest.raises(ValueError, match="1 obstacle slots and the model 2"):
+        ORMLoss()(td)

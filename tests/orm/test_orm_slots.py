@@ -47,6 +47,16 @@ def test_permute_slots_shapes():
         permute_slots(x, perm, slot_dim=3)
 
 
+def test_permute_slots_keeps_the_first_k_of_a_truncated_perm():
+    perm = torch.tensor([[2, 0], [1, 2]])  # (B, K=2) of N=3 slots
+    x = torch.arange(2 * 4 * 3).reshape(2, 4, 3)  # (B, T, N)
+    y = permute_slots(x, perm, slot_dim=2)
+    assert y.shape == (2, 4, 2)
+    assert torch.equal(y[0], x[0][:, [2, 0]]) and torch.equal(y[1], x[1][:, [1, 2]])
+    with pytest.raises(ValueError):
+        permute_slots(x[..., :1], perm, slot_dim=2)  # fewer slots than the perm names
+
+
 def test_order_tensordict(trajectories):
     td = trajectories(B=2, T=12, N=3)
     c = torch.stack([_contact(12, 3, [6, None, 2]), _contact(12, 3, [None, 1, None])])
