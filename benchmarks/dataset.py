@@ -10,7 +10,8 @@
    one divided by the share of scene-steps that belonged to a stored episode (a short run's
    scenes idle at its end, waiting for the longest episode; a large run's never do).
 2. Bytes per trajectory on disk (file sizes, and allocated blocks) and per 25 Hz frame.
-3. Windows/s and whole trajectories/s sampled from the on-disk replay buffer (one torch thread).
+3. Windows/s and whole trajectories/s sampled from the on-disk replay buffer (one torch thread);
+   with ``--dataset DIR`` also disk use and sampling of an existing (e.g. the full CPU) dataset.
 The last line is a JSON object with every number.
 """
 from __future__ import annotations
@@ -98,6 +99,8 @@ def main():
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--window", type=int, default=64)
     p.add_argument("--skip-ray", action="store_true")
+    p.add_argument("--dataset", type=Path, default=None,
+                   help="also measure disk use and sampling on this existing dataset (e.g. data/collect_cpu)")
     p.add_argument("--policies", choices=("shipped", "scripted"),
                    default="shipped" if all(c.exists() for c in NAV_CHECKPOINTS) else "scripted")
     args = p.parse_args()
@@ -122,6 +125,14 @@ def main():
         result["window"], result["batch"] = args.window, args.batch
         print(f" sampling: {s['windows_per_s']:.0f} windows/s of {args.window} frames, "
               f"{s['trajectories_per_s']:.0f} whole trajectories/s (batch {args.batch})")
+        if args.dataset is not None:
+            big = TrajectoryDataset(args.dataset)
+            d = disk(args.dataset, len(big), int(big.meta["length"].sum()))
+            d.update(sampling(args.dataset, args.batch, args.window), trajectories=len(big))
+            result["dataset"] = {"path": str(args.dataset), **d}
+            print(f"  {args.dataset}: {len(big)} trajectories, {d['bytes_per_trajectory'] / 1024:.1f} KiB each "
+                  f"({d['bytes_per_frame']:.0f} B per frame); {d['windows_per_s']:.0f} windows/s, "
+                  f"{d['trajectories_per_s']:.0f} whole trajectories/s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps(result))

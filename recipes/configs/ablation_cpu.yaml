@@ -17,7 +17,7 @@ train:
     d_ff: 512
     decoder_hidden: 128
     context: 1500
-    autocast_dtype: null
+    autocast_dtype: bfloat16
   epochs: 10
   batch_size: 8
   max_len: 1500

@@ -1,7 +1,7 @@
 # probe run train_orm --config train_orm_cpu
-# A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), float32: at this
-# size bf16 autocast trained at 0.7x the float32 rate on the 2-core machine (the casts cost more than
-# the small matmuls save; benchmarks/orm.py). Whole episodes (up to 60 s = 1500 steps at 25 Hz), so
+# A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), bf16 autocast:
+# 20k tokens/s against 12.7k in float32 on one thread of the 2-core machine (B=8, T=1500; its CPU has
+# AMX, without it bf16 may be slower: benchmarks/orm.py measures both). Whole episodes (up to 60 s = 1500 steps at 25 Hz), so
 # the model sees every position the streaming ORM meets online. One torch thread: the ablation can
 # train beside it, and small matmuls gain little from a second thread.
 output_dir: outputs/train_orm_cpu
@@ -17,7 +17,7 @@ orm:
   decoder_hidden: 128
   n_slots: 3
   context: 1500
-  autocast_dtype: null
+  autocast_dtype: bfloat16
 epochs: 30
 batch_size: 8
 max_len: 1500
