@@ -107,8 +107,8 @@ class _Linear:
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         mode = self.mode
-        if mode == "fp32":
-            return torch.addmm(self.b, x.float(), self.wt)
+        if mode == "fp32":  # x is float32 here: the step keeps its residual stream in float32
+            return torch.addmm(self.b, x, self.wt)
         xb = x.to(torch.bfloat16)
         if mode == "int8":
             y = torch._weight_int8pack_mm(xb, self.wq, self.scale)
@@ -309,7 +309,9 @@ class StreamingORM(TensorDictModuleBase):
             attn_mask = None
         # (B, 1, 1, hd/2): broadcast over (q | k) and heads.
         cis = torch.polar(self._ones, self.angles.to(torch.float32)).view(B, 1, 1, hd // 2)
-        x = torch.cat([c.to(torch.float32) for c in channels], dim=-1) if len(channels) > 1 else channels[0].float()
+        x = torch.cat(channels, dim=-1) if len(channels) > 1 else channels[0]
+        if x.dtype != torch.float32:
+            x = x.float()
         h = self._embed(x)
         kc, vc = self.k_cache, self.v_cache
         for l, (ln1, qkv_lin, proj, ln2, fc1, fc2) in enumerate(self._layers):
@@ -317,7 +319,9 @@ class StreamingORM(TensorDictModuleBase):
             qk = torch.view_as_real(torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)) * cis)
             kc[l, :, :, slot] = qk[:, 1].view(B, H, hd)
             vc[l, :, :, slot] = qkv[:, 2 * d:].view(B, H, hd)
-            q = qk[:, 0].view(B, H, 1, hd).to(kc.dtype)
+            q = qk[:, 0].view(B, H, 1, hd)
+            if kc.dtype != torch.float32:
+                q = q.to(kc.dtype)
             a = F.scaled_dot_product_attention(q, kc[l, :, :, :n], vc[l, :, :, :n], attn_mask=attn_mask)
             h = proj(a.view(B, d)).add_(h)
             h = fc2(F.gelu(fc1(F.layer_norm(h, (d,), *ln2)), approximate="tanh")).add_(h)
