@@ -45,7 +45,6 @@ from .config import ORMConfig
 from .normalization import normalize_targets, wrap_normalized_angle
 from .slots import first_contact_order, permute_slots
 
-
 __all__ = ["ORMLoss"]
 
 
