@@ -64,11 +64,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict import TensorDict
 from tensordict.utils import NestedKey
 
 from probe.envs.scenes import SceneConfig
+from probe.orm.streaming import StepwiseModule
 
 __all__ = ["BaselineConfig", "StallBaseline", "run_baseline", "BASELINE_OUT_NAMES"]
 
@@ -136,7 +136,7 @@ class BaselineConfig:
         return 0.5 * (self.movable_length + self.static_length)
 
 
-class StallBaseline(TensorDictModuleBase):
+class StallBaseline(StepwiseModule):
     """Streaming stall-detection estimator for ``batch_size`` streams (see the module doc).
 
     ``forward(td)``: ``td`` of batch ``[B]`` with ``pose_key`` (B, 3) (x, y in m; yaw in rad) and
@@ -304,22 +304,6 @@ class StallBaseline(TensorDictModuleBase):
         contact_logit = torch.where(self.opened, L, -L)
         static_logit = torch.where(self.opened, torch.where(self.static, L, -L), torch.zeros(()))
         return contact_logit, static_logit, boxes[..., :3].clone(), boxes[..., 3:].clone()
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.batch_size != torch.Size([self.batch_size]):
-            raise ValueError(f"StallBaseline expects a TensorDict of batch [{self.batch_size}], "
-                             f"got {list(tensordict.batch_size)}")
-        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
-        if missing:
-            raise ValueError(f"StallBaseline input TensorDict lacks {missing}")
-        if self.reset_key is not None:
-            flag = tensordict.get(self.reset_key, None)
-            if flag is not None:
-                self.reset(flag)
-        outs = self.step(*(tensordict.get(k) for k in self.in_keys))
-        for key, value in zip(self.out_keys, outs):
-            tensordict.set(key, value)
-        return tensordict
 
 
 def run_baseline(pose: torch.Tensor, command: torch.Tensor, config: BaselineConfig = BaselineConfig()) -> TensorDict:

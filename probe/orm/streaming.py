@@ -54,7 +54,7 @@ from .config import CHANNEL_DIMS, N_TARGETS
 from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
 from .normalization import wrap_angle
 
-__all__ = ["StreamingORM"]
+__all__ = ["StepwiseModule", "StreamingORM"]
 
 _PRECISIONS = ("fp32", "bf16", "int8")
 _TWO_PI = 2.0 * math.pi
@@ -127,7 +127,34 @@ def _ln(m: nn.LayerNorm) -> tuple[torch.Tensor, torch.Tensor, float]:
     return m.weight.detach().float().clone(), m.bias.detach().float().clone(), m.eps
 
 
-class StreamingORM(TensorDictModuleBase):
+class StepwiseModule(TensorDictModuleBase):
+    """Base of the estimators that consume one step per call for ``batch_size`` streams
+    (:class:`StreamingORM`, :class:`probe.eval.baseline.StallBaseline`).
+
+    ``forward(td)``: ``td`` of batch ``[B]`` holding ``in_keys``; the streams flagged at
+    ``reset_key`` (if set and present) are reset first (``reset(mask)``), then
+    ``step(*inputs)`` runs and its outputs are written at ``out_keys``. Subclasses set
+    ``batch_size``, ``in_keys``, ``out_keys``, ``reset_key`` and define ``step`` and ``reset``.
+    """
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        name = type(self).__name__
+        if tensordict.batch_size != torch.Size([self.batch_size]):
+            raise ValueError(f"{name} expects a TensorDict of batch [{self.batch_size}], got {list(tensordict.batch_size)}")
+        missing = [k for k in self.in_keys if k not in tensordict.keys(include_nested=True)]
+        if missing:
+            raise ValueError(f"{name} input TensorDict lacks {missing}")
+        if self.reset_key is not None:
+            flag = tensordict.get(self.reset_key, None)
+            if flag is not None:
+                self.reset(flag)
+        outs = self.step(*(tensordict.get(k) for k in self.in_keys))
+        for key, value in zip(self.out_keys, outs):
+            tensordict.set(key, value)
+        return tensordict
+
+
+class StreamingORM(StepwiseModule):
     """Causal ORM inference for ``batch_size`` streams, one step per call.
 
     ``forward(td)``: ``td`` of batch ``[B]`` holding the ORM's input keys, one step per
@@ -373,15 +400,3 @@ class StreamingORM(TensorDictModuleBase):
         self.angles.copy_(torch.remainder(T * self._inv_freq, _TWO_PI).expand_as(self.angles))
         self._t = T
         return out
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.batch_size != torch.Size([self.batch_size]):
-            raise ValueError(f"StreamingORM expects a TensorDict of batch [{self.batch_size}], got {list(tensordict.batch_size)}")
-        if self.reset_key is not None:
-            flag = tensordict.get(self.reset_key, None)
-            if flag is not None:
-                self.reset(flag)
-        outs = self.step(*(tensordict.get(k) for k in self.in_keys))
-        for key, value in zip(self.out_keys, outs):
-            tensordict.set(key, value)
-        return tensordict
