@@ -8,11 +8,13 @@ Measures, on CPU with ``torch.set_num_threads(threads)`` (default 2):
 * training tokens/s (forward + ORMLoss + backward + Adam step) for the "cpu" and "paper"
   sizes, float32 and bf16 autocast, on synthetic trajectories of 750 steps;
 * streaming ms/step with a full 1500-step history (the cache is filled by ``prefill``, then
-  steps are timed while the window slides), precision fp32 (exact) and the fast modes;
+  steps are timed while the window slides), precision fp32 (exact) and the fast modes, each
+  with its largest output deviation from fp32 on the same inputs;
 * full-recompute ms of one 1500-step history (what streaming replaces), both sizes.
 
 Latencies are medians over interleaved rounds (the modes alternate, so a burst of load
-from other processes hits them alike). The machine's state is printed with the results:
+from other processes hits them alike); a streaming round is 50 consecutive steps of one mode,
+the steady state of a stream running online. The machine's state is printed with the results:
 the read bandwidth over 50 MB and the load average, since the step is memory-bound.
 The last line is a JSON object with the headline numbers.
 """
@@ -84,8 +86,14 @@ def train_tokens_per_s(cfg: ORMConfig, B: int, T: int, min_steps: int, min_time:
     return B * T * n / (time.perf_counter() - t0)
 
 
-def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per_round: int = 5) -> dict[str, float]:
-    """Median ms/step of each StreamingORM variant (kwargs), rounds interleaved until ``budget_s``."""
+def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per_round: int = 50) -> tuple[dict, dict]:
+    """Median ms/step of each StreamingORM variant (kwargs), rounds interleaved until ``budget_s``,
+    and each variant's largest deviation from the first (fp32) on the outputs of the timed steps.
+
+    A round runs one variant for ``steps_per_round`` consecutive steps, as a stream runs online:
+    switching variants every few steps would time the caches refilling (each variant's weights and
+    cache are megabytes), not the step.
+    """
     g = torch.Generator().manual_seed(1)
     hist = [torch.randn(1, HISTORY, d, generator=g) for d in (12, 12, 12, 3)]
     x = [torch.randn(1, d, generator=g) for d in (12, 12, 12, 3)]
@@ -97,16 +105,22 @@ def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per
             s.step(*x)  # warm-up; the window now slides at every step
         streams[label] = s
     times: dict[str, list[float]] = {k: [] for k in variants}
+    last: dict[str, torch.Tensor] = {}
     t0 = time.perf_counter()
     rounds = 0
     while rounds < 3 or time.perf_counter() - t0 < budget_s:
         for label, s in streams.items():
             for _ in range(steps_per_round):
                 t = time.perf_counter()
-                s.step(*x)
+                out = s.step(*x)
                 times[label].append(time.perf_counter() - t)
         rounds += 1
-    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
+    # Every variant has consumed the same inputs, so their latest outputs are comparable.
+    for label, s in streams.items():
+        last[label] = torch.cat([o.flatten() for o in s.step(*x)])
+    ref = last[next(iter(variants))]
+    dev = {k: float((v - ref).abs().max()) for k, v in last.items()}
+    return {k: 1e3 * statistics.median(v) for k, v in times.items()}, dev
 
 
 def recompute_ms(net: ORMNet, reps: int, budget_s: float) -> float:
@@ -160,20 +174,25 @@ def main() -> None:
     variants = {
         "": dict(precision="fp32"),
         "_2t": dict(precision="fp32", num_threads=None),
+        "_1t": dict(precision="fp32", num_threads=1),
+        "_bf16kv": dict(precision="fp32", kv_dtype=torch.bfloat16),
         "_bf16": dict(precision="bf16"),
         "_int8": dict(precision="int8"),
-        "_1t": dict(precision="fp32", num_threads=1),
         "_int8_1t": dict(precision="int8", num_threads=1),
     }
     for name, cfg in sizes.items():
         torch.manual_seed(0)
         net = ORMNet(cfg).eval()
-        ms = stream_ms(net, variants, budget_s=12.0)
+        ms, dev = stream_ms(net, variants, budget_s=12.0)
         for label, kwargs in variants.items():
             res[f"stream_ms_{name}{label}"] = round(ms[label], 3)
+            if label:
+                res[f"stream_dev_{name}{label}"] = float(f"{dev[label]:.2e}")
             threads = {1: ", 1 thread", None: f", {args.threads} threads"}.get(kwargs.get("num_threads", "auto"), "")
-            mode = f"{kwargs['precision']}{threads}"
-            rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1", f"{ms[label]:.3f} ms/step"))
+            kv = ", bf16 cache" if kwargs.get("kv_dtype") is torch.bfloat16 else ""
+            mode = f"{kwargs['precision']}{kv}{threads}"
+            rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1",
+                         f"{ms[label]:.3f} ms/step, max |dev| from fp32 {dev[label]:.1e}"))
         r = recompute_ms(net, reps=3, budget_s=5.0)
         res[f"recompute_ms_{name}"] = round(r, 2)
         rows.append((f"recompute {name}", f"T={HISTORY}, B=1", f"{r:.1f} ms"))

@@ -254,14 +254,24 @@ class StreamingORM(StepwiseModule):
         self.kv_dtype = kv_dtype
         self.register_buffer("k_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
         self.register_buffer("v_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
-        self.register_buffer("positions", torch.zeros(batch_size, dtype=torch.int64, device=dev), persistent=False)
         # Rotary angle of each stream's current position, kept in float64 and wrapped to
         # [0, 2π) every step: exact however long the stream (cf. rope_cis).
         self.register_buffer("angles", torch.zeros(batch_size, hd // 2, dtype=torch.float64, device=dev), persistent=False)
         self.register_buffer("attn_bias", torch.zeros(batch_size, 1, 1, context, device=dev, dtype=kv_dtype), persistent=False)
         self._ones = torch.ones(batch_size, hd // 2, device=dev)
+        self._in_shapes = [(name, torch.Size((batch_size, CHANNEL_DIMS[name]))) for name in cfg.channels]
+        self._bind_cache_views()
         self.sync_weights()
         self.reset()
+
+    def _bind_cache_views(self) -> None:
+        # Per-layer views of the caches, taken once: indexing them per step costs dispatches.
+        self._kv_layers = list(zip(self.k_cache.unbind(0), self.v_cache.unbind(0)))
+
+    def _apply(self, fn, recurse=True):
+        out = super()._apply(fn, recurse)
+        self._bind_cache_views()  # .to()/.cuda() replaced the buffers the views pointed into
+        return out
 
     # ------------------------------------------------------------------ state
     @torch.no_grad()
@@ -293,14 +303,12 @@ class StreamingORM(StepwiseModule):
         if mask is None:
             self._t = 0  # global step counter: slot = _t % context for every stream
             self._since_partial = None  # None: no partial reset in the last `context` steps
-            self.positions.zero_()
             self.angles.zero_()
             self.attn_bias.zero_()
             return
-        mask = mask.reshape(-1).to(device=self.positions.device, dtype=torch.bool)
+        mask = mask.reshape(-1).to(device=self.angles.device, dtype=torch.bool)
         if mask.shape[0] != self.batch_size:
             raise ValueError(f"reset mask must have {self.batch_size} entries (one per stream), got shape {tuple(mask.shape)}")
-        self.positions.masked_fill_(mask, 0)
         self.angles.masked_fill_(mask.unsqueeze(-1), 0.0)
         self.attn_bias.masked_fill_(mask.view(-1, 1, 1, 1), -math.inf)
         self._since_partial = 0
@@ -311,9 +319,9 @@ class StreamingORM(StepwiseModule):
         cfg, B = self.config, self.batch_size
         if len(channels) != len(cfg.channels):
             raise ValueError(f"expected {len(cfg.channels)} input channels {cfg.channels}, got {len(channels)}")
-        for name, c in zip(cfg.channels, channels):
-            if c.shape != (B, CHANNEL_DIMS[name]):
-                raise ValueError(f"streaming input '{name}' must be shaped ({B}, {CHANNEL_DIMS[name]}), got {tuple(c.shape)}")
+        for (name, shape), c in zip(self._in_shapes, channels):
+            if c.shape != shape:
+                raise ValueError(f"streaming input '{name}' must be shaped {tuple(shape)}, got {tuple(c.shape)}")
         if self.num_threads is None:
             return self._step(channels)
         prev = torch.get_num_threads()
@@ -325,13 +333,18 @@ class StreamingORM(StepwiseModule):
 
     @torch.inference_mode()
     def _step(self, channels: Sequence[torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        # Every tensor op here is a dispatch of a few µs, which at the CPU size costs more than
+        # the arithmetic: views are bound once, caches written by select().copy_(), and the
+        # full window is used without slicing.
         cfg, B = self.config, self.batch_size
         d, H, hd, C = cfg.d_model, cfg.n_heads, cfg.head_dim, self.context
-        slot = self._t % C
-        n = min(self._t + 1, C)
-        if self._since_partial is not None:
-            self.attn_bias[:, :, :, slot] = 0.0  # this step's entry is valid for every stream
-            attn_mask = self.attn_bias[:, :, :, :n]
+        t = self._t
+        slot = t % C
+        n = t + 1 if t < C else C
+        partial = self._since_partial is not None
+        if partial:
+            self.attn_bias.select(3, slot).zero_()  # this step's entry is valid for every stream
+            attn_mask = self.attn_bias if n == C else self.attn_bias.narrow(3, 0, n)
         else:
             attn_mask = None
         # (B, 1, 1, hd/2): broadcast over (q | k) and heads.
@@ -340,27 +353,32 @@ class StreamingORM(StepwiseModule):
         if x.dtype != torch.float32:
             x = x.float()
         h = self._embed(x)
-        kc, vc = self.k_cache, self.v_cache
-        for l, (ln1, qkv_lin, proj, ln2, fc1, fc2) in enumerate(self._layers):
+        low_kv = self.kv_dtype != torch.float32
+        cast_attn = low_kv and self.precision == "fp32"
+        for (ln1, qkv_lin, proj, ln2, fc1, fc2), (k_l, v_l) in zip(self._layers, self._kv_layers):
             qkv = qkv_lin(F.layer_norm(h, (d,), *ln1))
-            qk = torch.view_as_real(torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)) * cis)
-            kc[l, :, :, slot] = qk[:, 1].view(B, H, hd)
-            vc[l, :, :, slot] = qkv[:, 2 * d:].view(B, H, hd)
-            q = qk[:, 0].view(B, H, 1, hd)
-            if kc.dtype != torch.float32:
-                q = q.to(kc.dtype)
-            a = F.scaled_dot_product_attention(q, kc[l, :, :, :n], vc[l, :, :, :n], attn_mask=attn_mask)
-            h = proj(a.view(B, d)).add_(h)
+            qk = torch.view_as_real(torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)) * cis).view(B, 2, H, hd)
+            k_l.select(2, slot).copy_(qk[:, 1])
+            v_l.select(2, slot).copy_(qkv[:, 2 * d:].view(B, H, hd))
+            q = qk[:, 0].unsqueeze(2)  # (B, H, 1, hd)
+            if low_kv:
+                q = q.to(self.kv_dtype)
+            if n < C:
+                k_l, v_l = k_l.narrow(2, 0, n), v_l.narrow(2, 0, n)
+            a = F.scaled_dot_product_attention(q, k_l, v_l, attn_mask=attn_mask).view(B, d)
+            if cast_attn:  # a low-precision cache under float32 weights
+                a = a.float()
+            h = proj(a).add_(h)
             h = fc2(F.gelu(fc1(F.layer_norm(h, (d,), *ln2)), approximate="tanh")).add_(h)
         u = F.gelu(self._dec1(F.layer_norm(h, (d,), *self._ln_f)), approximate="tanh")
         raw = self._dec2(u).view(B, cfg.n_slots, N_TARGETS)
         phys = raw[..., 2:] * self._out_scale  # (B, N, 5): x, y, yaw, w, l
-        phys[..., 2] = wrap_angle(phys[..., 2])
+        yaw = phys.select(-1, 2)
+        yaw.copy_(wrap_angle(yaw))
 
-        self.positions += 1
         self.angles.add_(self._inv_freq).remainder_(_TWO_PI)
-        self._t += 1
-        if self._since_partial is not None:
+        self._t = t + 1
+        if partial:
             self._since_partial += 1
             if self._since_partial >= C:  # every reset stream has refilled its window
                 self._since_partial = None
@@ -396,7 +414,6 @@ class StreamingORM(StepwiseModule):
         for l, (k, v) in enumerate(kv):
             self.k_cache[l][:, :, slots] = k[:, :, T - keep:].to(self.kv_dtype)
             self.v_cache[l][:, :, slots] = v[:, :, T - keep:].to(self.kv_dtype)
-        self.positions.fill_(T)
         self.angles.copy_(torch.remainder(T * self._inv_freq, _TWO_PI).expand_as(self.angles))
         self._t = T
         return out

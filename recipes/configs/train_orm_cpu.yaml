@@ -22,6 +22,6 @@ epochs: 30
 batch_size: 8
 max_len: 1500
 lr: 0.0003
-max_wall_minutes: 40.0
+max_wall_minutes: 110.0  # the issue allows 2 h; stops after the first epoch past this
 torch_threads: 1
 resume: false
