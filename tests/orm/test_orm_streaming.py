@@ -118,11 +118,11 @@ def test_prefill_equals_stepping(net):
         b.prefill(*[x[:, :3] for x in xs])
 
 
-@pytest.mark.parametrize("precision", ["bf16", "int8"])
-def test_fast_modes_close_to_fp32(net, precision):
-    xs = _inputs(net.config, 2, 40)
+@pytest.mark.parametrize("precision, kv_dtype", [("bf16", None), ("int8", None), ("fp32", torch.bfloat16)])
+def test_fast_modes_close_to_fp32(net, precision, kv_dtype):
+    xs = _inputs(net.config, 2, 40)  # 40 steps: the 16-step window slides
     ref = _stream(StreamingORM(net, 2), xs)[-1]
-    fast = _stream(StreamingORM(net, 2, precision=precision), xs)[-1]
+    fast = _stream(StreamingORM(net, 2, precision=precision, kv_dtype=kv_dtype), xs)[-1]
     scale = max(r.abs().max().item() for r in ref)
     assert _max_diff(ref, fast) <= 0.05 * scale
 
