@@ -144,13 +144,14 @@ def main(cfg: Config) -> None:
             torch.nn.utils.clip_grad_norm_(orm.parameters(), cfg.grad_clip)
             optim.step()
             step += 1
-            tokens += int(batch["mask"].sum())
+            tokens = tokens + batch["mask"].sum()  # a tensor: no sync per step
             if step % 10 == 0:
-                logger.log_scalar("train/loss", float(loss), step=step)
-                bar.set_postfix(loss=f"{float(loss):.4f}")
+                loss_value = float(loss.detach())
+                logger.log_scalar("train/loss", loss_value, step=step)
+                bar.set_postfix(loss=f"{loss_value:.4f}")
         val = validate(orm, loss_fn, val_rb, cfg.val_batches, cfg.max_len)
         sched.step(val["loss"])
-        val["tokens_per_s"] = tokens / max(1e-6, time.time() - t_epoch)
+        val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)
         val["lr"] = optim.param_groups[0]["lr"]
         for k, v in val.items():
             logger.log_scalar(f"val/{k}", v, step=step)
