@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from probe.data import TrajectoryDataset, read_manifest
+from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, save_orm_checkpoint
 from probe.orm.slots import first_contact_order, permute_slots
@@ -44,6 +45,10 @@ class Config:
     batch_size: int = 16
     max_len: int = 750  # steps at 25 Hz (30 s) from the start of each trajectory
     steps_per_epoch: int = 0  # 0: one pass over the training split
+    # Sampling weight of a training trajectory per contact mode (probe.data.curation.CONTACT_MODES;
+    # unlisted modes 1). Curation can only prune; this oversamples a mode the data is short of.
+    # Validation stays uniform.
+    mode_oversampling: dict[str, float] = field(default_factory=dict)
     # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
@@ -59,6 +64,22 @@ class Config:
 
 def _crop(batch, max_len):
     return batch[:, :max_len] if batch.shape[1] > max_len else batch
+
+
+def mode_weights(modes: torch.Tensor, oversampling: dict[str, float]) -> torch.Tensor | None:
+    """(N,) sampling weights of trajectories with contact-mode indices ``modes``, or None (uniform)."""
+    unknown = sorted(set(oversampling) - set(CONTACT_MODES))
+    if unknown:
+        raise ValueError(f"mode_oversampling: unknown contact mode(s) {unknown}; known: {list(CONTACT_MODES)}")
+    bad = {m: f for m, f in oversampling.items() if not f >= 0}
+    if bad:
+        raise ValueError(f"mode_oversampling: weights must be >= 0, got {bad}")
+    if not oversampling:
+        return None
+    factor = torch.ones(len(CONTACT_MODES), dtype=torch.float64)
+    for mode, f in oversampling.items():
+        factor[CONTACT_MODES.index(mode)] = f
+    return factor[modes.long()]
 
 
 def _manifest_hash(root: str) -> str:
@@ -107,7 +128,8 @@ def main(cfg: Config) -> None:
     if len(train_ds) == 0 or len(val_ds) == 0:
         raise ValueError(f"{cfg.dataset_dir}: {len(train_ds)} training and {len(val_ds)} validation trajectories; "
                          "need at least one of each (collect more, or change val_fraction)")
-    train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size)
+    train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size,
+                                      weights=mode_weights(train_ds.meta["mode"], cfg.mode_oversampling))
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     loss_fn = ORMLoss(orm)

@@ -13,6 +13,11 @@ orm:
   decoder_hidden: 512
   n_slots: 3
   context: 1500
+# The first obstacle touched is movable in ~85 % of curated trajectories (a static box comes first
+# only in direct_static ones), so slot 0 learns "movable" from its index: oversample them so that
+# ~35 % of slot-0 obstacles are static. Curation cannot add these: it keeps every one already.
+mode_oversampling:
+  direct_static: 3.0
 epochs: 20
 batch_size: 16
 max_len: 1500

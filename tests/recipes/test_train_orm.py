@@ -1,10 +1,12 @@
 import json
 import os
 
+import pytest
 import torch
 
 from probe.orm import ORMConfig, load_orm_checkpoint
-from recipes.train_orm import Config, main
+from probe.data.curation import CONTACT_MODES
+from recipes.train_orm import Config, main, mode_weights
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
 TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
@@ -39,3 +41,14 @@ def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
     metrics = json.load(open(os.path.join(out, "metrics.json")))
     assert metrics["epochs"] == 1 and metrics["epochs_configured"] == 3
     assert torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]["epoch"] == 1
+
+
+def test_mode_weights():
+    modes = torch.tensor([CONTACT_MODES.index("direct_static"), CONTACT_MODES.index("none"),
+                          CONTACT_MODES.index("direct_static")])
+    assert mode_weights(modes, {}) is None
+    assert mode_weights(modes, {"direct_static": 3.0}).tolist() == [3.0, 1.0, 3.0]
+    with pytest.raises(ValueError, match="mode_oversampling.*'sideways'"):
+        mode_weights(modes, {"sideways": 2.0})
+    with pytest.raises(ValueError, match="mode_oversampling.*>= 0"):
+        mode_weights(modes, {"none": -1.0})
