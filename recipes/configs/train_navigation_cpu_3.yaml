@@ -1,4 +1,5 @@
-# probe run train_navigation --config train_navigation_cpu_3
+# probe run train_navigation --config train_navigation_cpu_3         # stage 1: 2.4 M frames, all difficulties alike
+# probe run train_navigation --config train_navigation_cpu_3_stage2  # stage 2: resumes it, Hard twice as often
 # π_nav policy 3 of 3 (paper §IV-B: different seeds and reward combinations).
 output_dir: outputs/train_navigation_cpu_3
 seed: 3
@@ -13,7 +14,7 @@ env:
   reward_scales: {goal: 10.0, timeout: -1.0, distance: -0.06, time: -0.01, side_limits: -0.1, heading: -0.05}
 ppo:
   steps_per_env: 32
-  total_frames: 8000000
+  total_frames: 2400000  # stage 1; stage 2 (train_navigation_cpu_3_stage2) resumes to 90 min
   max_wall_minutes: 85.0
   entropy_coeff: 0.01
   gamma: 0.995  # 25 Hz: a horizon of ~8 s, so the goal bonus reaches back across the corridor
