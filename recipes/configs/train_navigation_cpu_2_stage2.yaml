@@ -1,5 +1,5 @@
-# probe run train_navigation --config train_navigation_cpu_2         # stage 1: 2.4 M frames, all difficulties alike
-# probe run train_navigation --config train_navigation_cpu_2_stage2  # stage 2: resumes it, Hard twice as often
+# probe run train_navigation --config train_navigation_cpu_2_stage2  # stage 2: resumes stage 1, Hard twice as often
+# after stage 1: probe run train_navigation --config train_navigation_cpu_2  (2.4 M frames, all difficulties alike)
 # π_nav policy 2 of 3 (paper §IV-B: different seeds and reward combinations).
 output_dir: outputs/train_navigation_cpu_2
 seed: 2
