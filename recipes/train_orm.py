@@ -137,7 +137,7 @@ def main(cfg: Config) -> None:
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(optim, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
     ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
     arch = {"orm": cfg.orm.to_dict()}
-    epoch, step, wall, best = 0, 0, 0.0, float("inf")
+    epoch, step, wall, best, val = 0, 0, 0.0, float("inf"), {}
     if cfg.resume and os.path.exists(ckpt):
         ck = load_checkpoint(ckpt, "orm_train", arch)
         orm.load_state_dict(ck["state"]["orm"])
@@ -145,6 +145,7 @@ def main(cfg: Config) -> None:
         sched.load_state_dict(ck["state"]["sched"])
         set_rng_state(ck["state"]["rng"])
         epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
+        val = ck["meta"].get("validation", {})
         print(f"resumed from {ckpt} after epoch {epoch}")
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
@@ -152,8 +153,17 @@ def main(cfg: Config) -> None:
                 "dataset_manifest_sha256": _manifest_hash(cfg.dataset_dir), "dataset_dir": cfg.dataset_dir,
                 "n_train": len(train_ds), "n_val": len(val_ds)}
     t0 = time.time() - wall
-    val = {}
-    for epoch in range(epoch, cfg.epochs):
+
+    def past_wall() -> bool:
+        return bool(cfg.max_wall_minutes) and time.time() - t0 >= 60.0 * cfg.max_wall_minutes
+
+    epochs_done = epoch
+    # A resumed run whose last epoch already ended past max_wall_minutes trains no further
+    # (it still writes metrics and ships): the limit is the run's, not the invocation's.
+    spent = epoch > 0 and past_wall()
+    if spent:
+        print(f"max_wall_minutes={cfg.max_wall_minutes} already reached after epoch {epoch}: no further epochs")
+    for epoch in range(epoch, epoch if spent else cfg.epochs):
         bar = tqdm(range(steps_per_epoch), desc=f"train_orm epoch {epoch + 1}/{cfg.epochs}", dynamic_ncols=True)
         tokens = 0
         t_epoch = time.time()
@@ -179,14 +189,15 @@ def main(cfg: Config) -> None:
             logger.log_scalar(f"val/{k}", v, step=step)
         print(f"epoch {epoch + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
         best = min(best, val["loss"])
-        meta = {"epoch": epoch + 1, "step": step, "wall_s": time.time() - t0, "best_val": best, **manifest}
+        epochs_done = epoch + 1
+        meta = {"epoch": epochs_done, "step": step, "wall_s": time.time() - t0, "best_val": best, "validation": val,
+                **manifest}
         save_checkpoint(ckpt, "orm_train", arch, {"orm": orm.state_dict(), "optim": optim.state_dict(),
                                                   "sched": sched.state_dict(), "rng": rng_state()}, meta)
-        save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra={**meta, "validation": val})
-        if cfg.max_wall_minutes and time.time() - t0 >= 60.0 * cfg.max_wall_minutes and epoch + 1 < cfg.epochs:
-            print(f"stopping after epoch {epoch + 1} of {cfg.epochs}: max_wall_minutes={cfg.max_wall_minutes} reached")
+        save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra=meta)
+        if past_wall() and epochs_done < cfg.epochs:
+            print(f"stopping after epoch {epochs_done} of {cfg.epochs}: max_wall_minutes={cfg.max_wall_minutes} reached")
             break
-    epochs_done = epoch + 1 if val else epoch
     metrics = {"epochs": epochs_done, "epochs_configured": cfg.epochs, "wall_s": time.time() - t0, "validation": val}
     atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), metrics)
     if cfg.ship_dir:

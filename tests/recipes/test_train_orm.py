@@ -52,3 +52,16 @@ def test_mode_weights():
         mode_weights(modes, {"sideways": 2.0})
     with pytest.raises(ValueError, match="mode_oversampling.*>= 0"):
         mode_weights(modes, {"none": -1.0})
+
+
+def test_resume_past_max_wall_minutes_trains_no_further_and_ships(tmp_path):
+    out = str(tmp_path / "orm")
+    cfg = Config(output_dir=out, dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=3,
+                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1, max_wall_minutes=1e-9)
+    main(cfg)  # stops after epoch 1 of 3
+    cfg.resume, cfg.ship_dir = True, str(tmp_path / "ship")
+    main(cfg)
+    ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
+    assert ck["meta"]["epoch"] == 1 and ck["meta"]["step"] == 1
+    manifest = json.load(open(tmp_path / "ship" / "manifest.json"))
+    assert manifest["epochs"] == 1 and manifest["validation"]["loss"] == ck["meta"]["validation"]["loss"]
