@@ -1,6 +1,6 @@
-# probe run train_navigation --config runs/train_navigation_cpu_2/config.yaml
-# resolved config, written by: probe run train_navigation --config train_navigation_cpu_2 output_dir=runs/train_navigation_cpu_2
-output_dir: runs/train_navigation_cpu_2
+# probe run train_navigation --config runs/train_navigation_cpu_2b/config.yaml
+# resolved config, written by: probe run train_navigation --config train_navigation_cpu_2 output_dir=runs/train_navigation_cpu_2b resume=true ppo.max_wall_minutes=90 'env.difficulty=[easy,medium,hard,hard]'
+output_dir: runs/train_navigation_cpu_2b
 seed: 2
 policy_id: nav2
 loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
@@ -11,6 +11,7 @@ env:
   difficulty:
   - easy
   - medium
+  - hard
   - hard
   kp: 35.0
   kd: 0.5
@@ -39,7 +40,7 @@ policy:
 ppo:
   steps_per_env: 32
   total_frames: 8000000
-  max_wall_minutes: 85.0
+  max_wall_minutes: 90.0
   epochs: 5
   minibatches: 4
   lr: 0.001
@@ -52,5 +53,5 @@ ppo:
   max_grad_norm: 1.0
   update_threads: 1
 checkpoint_every: 25
-resume: false
+resume: true
 torch_threads: 1
