@@ -88,7 +88,7 @@ def train_tokens_per_s(cfg: ORMConfig, B: int, T: int, min_steps: int, min_time:
 
 def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per_round: int = 50) -> tuple[dict, dict]:
     """Median ms/step of each StreamingORM variant (kwargs), rounds interleaved until ``budget_s``,
-    and each variant's largest deviation from the first (fp32) on the outputs of the timed steps.
+    and each variant's largest output deviation from the first (fp32) at one step after the timed ones.
 
     A round runs one variant for ``steps_per_round`` consecutive steps, as a stream runs online:
     switching variants every few steps would time the caches refilling (each variant's weights and
@@ -105,19 +105,17 @@ def stream_ms(net: ORMNet, variants: dict[str, dict], budget_s: float, steps_per
             s.step(*x)  # warm-up; the window now slides at every step
         streams[label] = s
     times: dict[str, list[float]] = {k: [] for k in variants}
-    last: dict[str, torch.Tensor] = {}
     t0 = time.perf_counter()
     rounds = 0
     while rounds < 3 or time.perf_counter() - t0 < budget_s:
         for label, s in streams.items():
             for _ in range(steps_per_round):
                 t = time.perf_counter()
-                out = s.step(*x)
+                s.step(*x)
                 times[label].append(time.perf_counter() - t)
         rounds += 1
     # Every variant has consumed the same inputs, so their latest outputs are comparable.
-    for label, s in streams.items():
-        last[label] = torch.cat([o.flatten() for o in s.step(*x)])
+    last = {label: torch.cat([o.flatten() for o in s.step(*x)]) for label, s in streams.items()}
     ref = last[next(iter(variants))]
     dev = {k: float((v - ref).abs().max()) for k, v in last.items()}
     return {k: 1e3 * statistics.median(v) for k, v in times.items()}, dev
