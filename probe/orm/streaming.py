@@ -174,10 +174,10 @@ class StreamingORM(StepwiseModule):
         precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc).
         kv_dtype: dtype of the key/value cache; default float32 for ``"fp32"``, bfloat16 for
             the fast modes (halves the attention's memory traffic).
-        num_threads: intra-op threads during a step (restored after it): an int, None (the
-            process setting), or ``"auto"`` (default): 1 thread when a block's weights are under
-            1 MB (the CPU size), where thread synchronisation costs more than it saves, else
-            the process setting.
+        num_threads: intra-op threads during a step (restored after it): an int, or None
+            (default: the process setting). At B = 1 the attention splits over the heads, so
+            with two threads each core reads its half of the cache, mostly from its own L2:
+            faster at both sizes than one thread (``benchmarks/orm.py``, ``_1t`` rows).
         reset_key: key of a (B,) or (B, 1) bool reset flag, or None.
         in_keys, out_keys: default to those of ``orm`` (an ``ORM``) or the channel names and
             :data:`~probe.orm.DEFAULT_OUT_KEYS` (an ``ORMNet``).
@@ -205,7 +205,7 @@ class StreamingORM(StepwiseModule):
         context: int | None = None,
         precision: str = "fp32",
         kv_dtype: torch.dtype | None = None,
-        num_threads: int | str | None = "auto",
+        num_threads: int | None = None,
         reset_key: NestedKey | None = "is_init",
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
@@ -228,11 +228,8 @@ class StreamingORM(StepwiseModule):
             raise ValueError(f"kv_dtype must be float32, bfloat16 or float16, got {kv_dtype}")
         if precision == "int8" and not _int8_ok():
             raise ValueError("precision='int8' needs torch._weight_int8pack_mm, which this torch build lacks")
-        if num_threads == "auto":
-            block_bytes = 4 * cfg.d_model * (4 * cfg.d_model + 2 * cfg.d_ff)
-            num_threads = 1 if block_bytes < 2**20 else None
-        elif num_threads is not None and (not isinstance(num_threads, int) or num_threads <= 0):
-            raise ValueError(f"num_threads must be a positive int, None or 'auto', got {num_threads!r}")
+        if num_threads is not None and (not isinstance(num_threads, int) or num_threads <= 0):
+            raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
         if in_keys is None:
             in_keys = list(orm.in_keys) if isinstance(orm, ORM) else list(cfg.channels)
         if out_keys is None:
