@@ -249,8 +249,10 @@ class StreamingORM(StepwiseModule):
         dev = next(net.parameters()).device
         # Preallocated state; everything below is reused in place at every step.
         self.kv_dtype = kv_dtype
-        self.register_buffer("k_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
-        self.register_buffer("v_cache", torch.zeros(L, batch_size, H, context, hd, device=dev, dtype=kv_dtype), persistent=False)
+        # (L, B, 2, H, context, hd): keys and values of a layer side by side, so that one copy
+        # writes both (the qkv projection's [k | v] rows have the same layout).
+        self.register_buffer("kv_cache", torch.zeros(L, batch_size, 2, H, context, hd, device=dev, dtype=kv_dtype),
+                             persistent=False)
         # Rotary angle of each stream's current position, kept in float64 and wrapped to
         # [0, 2π) every step: exact however long the stream (cf. rope_cis).
         self.register_buffer("angles", torch.zeros(batch_size, hd // 2, dtype=torch.float64, device=dev), persistent=False)
@@ -263,7 +265,7 @@ class StreamingORM(StepwiseModule):
 
     def _bind_cache_views(self) -> None:
         # Per-layer views of the caches, taken once: indexing them per step costs dispatches.
-        self._kv_layers = list(zip(self.k_cache.unbind(0), self.v_cache.unbind(0)))
+        self._kv_layers = [(kv, kv.select(1, 0), kv.select(1, 1)) for kv in self.kv_cache.unbind(0)]
 
     def _apply(self, fn, recurse=True):
         out = super()._apply(fn, recurse)
@@ -352,12 +354,12 @@ class StreamingORM(StepwiseModule):
         h = self._embed(x)
         low_kv = self.kv_dtype != torch.float32
         cast_attn = low_kv and self.precision == "fp32"
-        for (ln1, qkv_lin, proj, ln2, fc1, fc2), (k_l, v_l) in zip(self._layers, self._kv_layers):
-            qkv = qkv_lin(F.layer_norm(h, (d,), *ln1))
-            qk = torch.view_as_real(torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)) * cis).view(B, 2, H, hd)
-            k_l.select(2, slot).copy_(qk[:, 1])
-            v_l.select(2, slot).copy_(qkv[:, 2 * d:].view(B, H, hd))
-            q = qk[:, 0].unsqueeze(2)  # (B, H, 1, hd)
+        for (ln1, qkv_lin, proj, ln2, fc1, fc2), (kv_l, k_l, v_l) in zip(self._layers, self._kv_layers):
+            qkv = qkv_lin(F.layer_norm(h, (d,), *ln1))  # (B, 3d) float32: [q | k | v]
+            # RoPE in place on the q and k rows, then one copy writes k and v into the cache.
+            torch.view_as_complex(qkv[:, : 2 * d].view(B, 2, H, hd // 2, 2)).mul_(cis)
+            kv_l.select(3, slot).copy_(qkv[:, d:].view(B, 2, H, hd))
+            q = qkv[:, :d].view(B, H, 1, hd)
             if low_kv:
                 q = q.to(self.kv_dtype)
             if n < C:
@@ -407,10 +409,10 @@ class StreamingORM(StepwiseModule):
         finally:
             self.net.train(was_training)
         keep = min(T, C)
-        slots = torch.arange(T - keep, T, device=self.k_cache.device) % C
-        for l, (k, v) in enumerate(kv):
-            self.k_cache[l][:, :, slots] = k[:, :, T - keep:].to(self.kv_dtype)
-            self.v_cache[l][:, :, slots] = v[:, :, T - keep:].to(self.kv_dtype)
+        slots = torch.arange(T - keep, T, device=self.kv_cache.device) % C
+        for (_, k_l, v_l), (k, v) in zip(self._kv_layers, kv):
+            k_l[:, :, slots] = k[:, :, T - keep:].to(self.kv_dtype)
+            v_l[:, :, slots] = v[:, :, T - keep:].to(self.kv_dtype)
         self.angles.copy_(torch.remainder(T * self._inv_freq, _TWO_PI).expand_as(self.angles))
         self._t = T
         return out

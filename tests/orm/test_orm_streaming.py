@@ -48,7 +48,7 @@ def test_sliding_window_equals_banded_recompute(net):
         full = net(*xs)
     for t in (16, 17, 31, 32, 49):
         assert _max_diff(outs[t], [f[:, t] for f in full]) <= ATOL, t
-    assert stream.k_cache.shape[-2] == 16  # memory bounded by the window
+    assert stream.kv_cache.shape[-2] == 16  # memory bounded by the window
 
 
 def test_sliding_window_one_layer_equals_recompute_over_last_context(tiny_config):
