@@ -1,6 +1,6 @@
-# probe run train_navigation --config runs/train_navigation_cpu_1/config.yaml
-# resolved config, written by: probe run train_navigation --config train_navigation_cpu_1 output_dir=runs/train_navigation_cpu_1
-output_dir: runs/train_navigation_cpu_1
+# probe run train_navigation --config outputs/nav_c1/config.yaml
+# resolved config, written by: probe run train_navigation --config train_navigation_cpu_1 output_dir=outputs/nav_c1 ppo.max_wall_minutes=90 ppo.total_frames=20000000 'env.difficulty=[easy,medium,medium,hard,hard,hard]'
+output_dir: outputs/nav_c1
 seed: 1
 policy_id: nav1
 loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
@@ -11,6 +11,9 @@ env:
   difficulty:
   - easy
   - medium
+  - medium
+  - hard
+  - hard
   - hard
   kp: 35.0
   kd: 0.5
@@ -32,8 +35,8 @@ policy:
   init_log_std: -0.5
 ppo:
   steps_per_env: 32
-  total_frames: 8000000
-  max_wall_minutes: 85.0
+  total_frames: 20000000
+  max_wall_minutes: 90.0
   epochs: 5
   minibatches: 4
   lr: 0.001
