@@ -121,10 +121,11 @@ class PlainKVCache:
         C = cfg.context
         self.k = [torch.zeros(1, cfg.n_heads, C, cfg.head_dim) for _ in kv]
         self.v = [torch.zeros(1, cfg.n_heads, C, cfg.head_dim) for _ in kv]
+        n = min(T, C)
+        slots = torch.arange(T - n, T) % C  # ring positions of the last n steps
         for (k, v), kc, vc in zip(kv, self.k, self.v):
-            n = min(T, C)
-            kc[:, :, (torch.arange(T - n, T) % C)] = k[:, :, T - n:]
-            vc[:, :, (torch.arange(T - n, T) % C)] = v[:, :, T - n:]
+            kc[:, :, slots] = k[:, :, T - n:]
+            vc[:, :, slots] = v[:, :, T - n:]
         self.t = T
 
     @torch.inference_mode()
