@@ -37,7 +37,8 @@ from probe.seeding import rng_state, seed_everything, set_rng_state
 class Config:
     output_dir: str = "outputs/train_orm"
     seed: int = 0
-    dataset_dir: str = "data/collect_cpu"
+    # One dataset directory, or several (collections run with different seeds) trained on as one.
+    dataset_dir: str | list[str] = "data/collect_cpu"
     selection: str = "curated"  # the curated subset of the dataset, or "all"
     val_fraction: float = 0.1
     orm: ORMConfig = field(default_factory=lambda: ORMConfig.cpu(autocast_dtype="bfloat16"))
@@ -49,6 +50,9 @@ class Config:
     # unlisted modes 1). Curation can only prune; this oversamples a mode the data is short of.
     # Validation stays uniform.
     mode_oversampling: dict[str, float] = field(default_factory=dict)
+    # Batches of similar-length trajectories: draw this many batches at once and sort them by
+    # length (probe.data.TrajectorySampler.group_by_length; 0: off). Fewer padded steps per epoch.
+    length_grouping: int = 0
     # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
@@ -82,8 +86,18 @@ def mode_weights(modes: torch.Tensor, oversampling: dict[str, float]) -> torch.T
     return factor[modes.long()]
 
 
-def _manifest_hash(root: str) -> str:
-    return hashlib.sha256(json.dumps(read_manifest(root), sort_keys=True, default=str).encode()).hexdigest()[:16]
+def _dataset_dirs(dataset_dir: str | list[str]) -> list[str]:
+    dirs = [dataset_dir] if isinstance(dataset_dir, str) else list(dataset_dir)
+    if not dirs:
+        raise ValueError("dataset_dir: name at least one dataset directory")
+    return dirs
+
+
+def _manifest_hash(dirs: list[str]) -> str:
+    """SHA-256 (16 hex digits) of the manifest, or of the list of manifests of several directories."""
+    manifests = [read_manifest(d) for d in dirs]
+    data = manifests[0] if len(manifests) == 1 else manifests
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 @torch.no_grad()
@@ -123,13 +137,16 @@ def main(cfg: Config) -> None:
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     os.makedirs(cfg.output_dir, exist_ok=True)
-    ds = TrajectoryDataset(cfg.dataset_dir, selection=None if cfg.selection == "all" else cfg.selection)
+    dirs = _dataset_dirs(cfg.dataset_dir)
+    selection = None if cfg.selection == "all" else cfg.selection
+    ds = TrajectoryDataset.concat([TrajectoryDataset(d, selection=selection) for d in dirs])
     train_ds, val_ds = ds.split(val_fraction=cfg.val_fraction, seed=cfg.seed)
     if len(train_ds) == 0 or len(val_ds) == 0:
-        raise ValueError(f"{cfg.dataset_dir}: {len(train_ds)} training and {len(val_ds)} validation trajectories; "
+        raise ValueError(f"{', '.join(dirs)}: {len(train_ds)} training and {len(val_ds)} validation trajectories; "
                          "need at least one of each (collect more, or change val_fraction)")
     train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size,
-                                      weights=mode_weights(train_ds.meta["mode"], cfg.mode_oversampling))
+                                      weights=mode_weights(train_ds.meta["mode"], cfg.mode_oversampling),
+                                      group_by_length=cfg.length_grouping)
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     loss_fn = ORMLoss(orm)
@@ -150,7 +167,7 @@ def main(cfg: Config) -> None:
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
-                "dataset_manifest_sha256": _manifest_hash(cfg.dataset_dir), "dataset_dir": cfg.dataset_dir,
+                "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_dir": cfg.dataset_dir,
                 "n_train": len(train_ds), "n_val": len(val_ds)}
     t0 = time.time() - wall
 

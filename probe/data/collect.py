@@ -11,8 +11,10 @@ shards, rebuilds the manifest, collects the episode indices already committed (s
 dropped as blow-ups) and hands every worker the remaining quota; episodes that were running
 when the run died are simply run again (same index, same scene seed). Nothing partial is ever
 visible because shards appear by rename. A run into an existing directory must have the same
-``config_hash`` (the data-defining config: seed, env physics, policies, difficulty weights,
-record_every — not n_trajectories, workers, batch size or shard size).
+``config_hash`` (the data-defining config: seed, env physics, policies with the SHA-256 of their
+checkpoint files, difficulty weights, record_every — not n_trajectories, workers, batch size or
+shard size). Hashing the checkpoints' bytes, not only their paths, is what stops a resumed run
+from appending episodes of a retrained policy to a dataset collected with the old one.
 """
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ from probe.data.storage import CURATION, STREAM_SPLIT, DatasetWriter, Trajectory
 from probe.envs.factory import EnvConfig, build_env
 from probe.seeding import derive_seeds, rng_state, seed_everything, set_rng_state
 
-__all__ = ["CurationConfig", "CollectionSpec", "WorkerTask", "dataset_header", "run_worker", "collect",
+__all__ = ["CurationConfig", "CollectionSpec", "WorkerTask", "checkpoint_digests", "dataset_header", "run_worker", "collect",
            "curate", "STREAM_WORKERS"]
 
 STREAM_WORKERS = 22
@@ -113,11 +115,26 @@ def _difficulty_weights(spec: CollectionSpec) -> dict[str, float]:
     return {d: float(spec.difficulty_weights.get(d, 0.0)) for d in spec.env.difficulty}
 
 
+def checkpoint_digests(policies: Sequence[PolicyConfig]) -> dict[str, str]:
+    """{policy id: first 16 hex digits of the SHA-256 of its checkpoint file} (scripted ones omitted)."""
+    out = {}
+    for p in policies:
+        if p.checkpoint is None:
+            continue
+        try:
+            with open(p.checkpoint, "rb") as f:
+                out[p.id] = hashlib.file_digest(f, "sha256").hexdigest()[:16]
+        except OSError as e:
+            raise ValueError(f"policies[{p.id}].checkpoint: cannot read {p.checkpoint} ({e.strerror})") from None
+    return out
+
+
 def dataset_header(spec: CollectionSpec, n_slots: int, dt: float, max_frames: int) -> dict:
     """Manifest header: names, schema facts, seeds and the hash of the data-defining config."""
     env = {k: v for k, v in to_dict(spec.env).items() if k not in ("num_envs", "nthread")}
     defining = {"seed": spec.seed, "env": env, "difficulty_weights": _difficulty_weights(spec),
-                "policies": to_dict(spec.policies), "record_every": spec.record_every}
+                "policies": to_dict(spec.policies), "checkpoint_sha256": checkpoint_digests(spec.policies),
+                "record_every": spec.record_every}
     digest = hashlib.sha256(json.dumps(defining, sort_keys=True).encode()).hexdigest()[:16]
     return {
         "config_hash": digest, "config": defining, "seed": spec.seed,

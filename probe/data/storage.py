@@ -400,13 +400,25 @@ class TrajectorySampler(Sampler):
         slice_len: window length in frames, or None for whole trajectories.
         strict_length: see above.
         weights: (N,) non-negative sampling weights, or None (uniform over trajectories).
+        group_by_length: with whole trajectories, draw this many batches' worth at once, sort
+            them by length and hand out the batches of neighbours in random order (0 or 1: off).
+            Each batch is padded to its longest trajectory, so grouping cuts the padded frames a
+            Transformer computes for nothing (at 25 Hz the CPU dataset's trajectories run from
+            9 s to the 60 s limit); which trajectories are drawn, and how often, is unchanged.
 
     Info: ``{"trajectory": (batch,) row into start/length, "t0": (batch,) window start}``.
     """
 
     requires_shared_state = False
 
-    def __init__(self, start, length, slice_len: int | None = None, strict_length: bool = True, weights=None):
+    def __init__(self, start, length, slice_len: int | None = None, strict_length: bool = True, weights=None,
+                 group_by_length: int = 0):
+        if group_by_length < 0:
+            raise ValueError(f"group_by_length must be >= 0, got {group_by_length}")
+        if group_by_length > 1 and slice_len is not None:
+            raise ValueError("group_by_length applies to whole trajectories (slice_len=None): windows all have slice_len frames")
+        self.group_by_length = int(group_by_length)
+        self._queue: list[torch.Tensor] = []
         self.start = torch.as_tensor(start, dtype=torch.int64)
         self.length = torch.as_tensor(length, dtype=torch.int64)
         if self.start.shape != self.length.shape or self.start.ndim != 1:
@@ -429,10 +441,14 @@ class TrajectorySampler(Sampler):
         if not bool((self._weights > 0).any()):
             what = f"of at least {self.slice_len} frames" if self.slice_len and self.strict_length else ""
             raise RuntimeError(f"TrajectorySampler: no trajectory {what} to sample")
-        if self._uniform:
-            traj = torch.randint(0, len(self.start), (batch_size,), generator=self._rng)
+        if self.group_by_length > 1:
+            if not self._queue or len(self._queue[-1]) != batch_size:
+                pool = self._draw(batch_size * self.group_by_length)
+                pool = pool[torch.argsort(self.length[pool], stable=True)].view(self.group_by_length, batch_size)
+                self._queue = list(pool[torch.randperm(self.group_by_length, generator=self._rng)])
+            traj = self._queue.pop()
         else:
-            traj = torch.multinomial(self._weights, batch_size, replacement=True, generator=self._rng)
+            traj = self._draw(batch_size)
         length = self.length[traj]
         width = int(length.max()) if self.slice_len is None else self.slice_len
         if self.slice_len is None:
@@ -443,6 +459,12 @@ class TrajectorySampler(Sampler):
         t = t0[:, None] + torch.arange(width)[None, :]
         index = torch.where(t < length[:, None], self.start[traj, None] + t, torch.full_like(t, -1))
         return index, {"trajectory": traj, "t0": t0}
+
+    def _draw(self, n: int) -> torch.Tensor:
+        """(n,) trajectory rows drawn with replacement, uniformly or by ``weights``."""
+        if self._uniform:
+            return torch.randint(0, len(self.start), (n,), generator=self._rng)
+        return torch.multinomial(self._weights, n, replacement=True, generator=self._rng)
 
     def _empty(self):
         pass
@@ -491,6 +513,7 @@ class TrajectoryDataset:
 
     def __init__(self, root: str | os.PathLike, selection: str | Sequence[int] | None = None, *, _shared=None):
         self.root = Path(root)
+        self.roots = [self.root]  # the dataset directories behind this view (several after concat)
         if _shared is not None:
             self.manifest, self.storage, self._all_meta = _shared
         else:
@@ -547,6 +570,40 @@ class TrajectoryDataset:
             raise DatasetError(f"{self.root}: episodes {wanted[~found][:5].tolist()} are not in the dataset")
         return order[pos]
 
+    @classmethod
+    def concat(cls, datasets: Sequence["TrajectoryDataset"]) -> "TrajectoryDataset":
+        """The trajectories of several datasets (e.g. collections run with different seeds) as one.
+
+        They must share their schema and names (``n_slots``, ``frame_dt``, ``policies``,
+        ``difficulties``, ``modes``): the integer metadata fields index those names. ``meta``
+        gains ``source`` (index into ``datasets``); the header is the first dataset's.
+        """
+        datasets = list(datasets)
+        if not datasets:
+            raise ValueError("concat: give at least one dataset")
+        if len(datasets) == 1:
+            return datasets[0]
+        first = datasets[0]
+        for ds in datasets[1:]:
+            for key in ("n_slots", "frame_dt", "policies", "difficulties", "modes"):
+                if ds.header.get(key) != first.header.get(key):
+                    raise DatasetError(f"{ds.root}: header '{key}' is {ds.header.get(key)!r}, but {first.root} has "
+                                       f"{first.header.get(key)!r}; only datasets of one schema can be concatenated")
+        dirs, counts, metas, offset = [], [], [], 0
+        for i, ds in enumerate(datasets):
+            meta = ds.meta.clone()
+            meta.set("start", meta.get("start") + offset)
+            meta.set("source", torch.full((len(ds),), i, dtype=torch.int64))
+            metas.append(meta)
+            dirs += ds.storage._dirs
+            counts += ds.storage._n.tolist()
+            offset += len(ds.storage)
+        meta = torch.cat(metas, 0)
+        storage = ShardedFrameStorage(dirs, counts, int(first.header["n_slots"]))
+        out = cls(first.root, _shared=(first.manifest, storage, meta))
+        out.roots = [ds.root for ds in datasets]
+        return out
+
     # ------------------------------------------------------------------ views
     def subset(self, rows) -> "TrajectoryDataset":
         """The trajectories ``rows`` (indices into this dataset) as a dataset sharing the storage."""
@@ -557,6 +614,7 @@ class TrajectoryDataset:
             rows = rows.nonzero().squeeze(-1)
         rows = rows.to(torch.int64).reshape(-1)
         view = TrajectoryDataset(self.root, _shared=(self.manifest, self.storage, self._all_meta))
+        view.roots = list(self.roots)
         view._rows = self._rows[rows]
         view.meta = self._all_meta[view._rows]
         return view
@@ -584,16 +642,21 @@ class TrajectoryDataset:
             raise ValueError(f"names() knows {sorted(keys)}, not {field!r}")
         return list(self.header[keys[field]])
 
-    def sampler(self, slice_len: int | None = None, strict_length: bool = True, weights=None) -> TrajectorySampler:
-        return TrajectorySampler(self.meta.get("start"), self.meta.get("length"), slice_len, strict_length, weights)
+    def sampler(self, slice_len: int | None = None, strict_length: bool = True, weights=None,
+                group_by_length: int = 0) -> TrajectorySampler:
+        return TrajectorySampler(self.meta.get("start"), self.meta.get("length"), slice_len, strict_length, weights,
+                                 group_by_length)
 
     def replay_buffer(self, batch_size: int, slice_len: int | None = None, strict_length: bool = True,
-                      weights=None, generator: torch.Generator | None = None, **kwargs) -> TensorDictReplayBuffer:
+                      weights=None, generator: torch.Generator | None = None, group_by_length: int = 0,
+                      **kwargs) -> TensorDictReplayBuffer:
         """A read-only ``TensorDictReplayBuffer`` whose ``sample()`` returns [batch_size, T] frames.
 
         ``slice_len=None`` samples whole trajectories (T = longest in the batch), an int W
         windows of W frames inside one trajectory; ``"mask"`` marks the real frames.
+        ``group_by_length`` batches whole trajectories of similar length (see :class:`TrajectorySampler`).
         """
-        return TensorDictReplayBuffer(storage=self.storage, sampler=self.sampler(slice_len, strict_length, weights),
+        return TensorDictReplayBuffer(storage=self.storage,
+                                      sampler=self.sampler(slice_len, strict_length, weights, group_by_length),
                                       writer=ImmutableDatasetWriter(), batch_size=batch_size,
                                       collate_fn=lambda x: x, generator=generator, **kwargs)

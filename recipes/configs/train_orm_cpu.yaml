@@ -1,9 +1,10 @@
 # probe run train_orm --config train_orm_cpu
 # A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), bf16 autocast:
-# 20k tokens/s against 12.7k in float32 on one thread of the 2-core machine (B=8, T=1500; its CPU has
-# AMX, without it bf16 may be slower: benchmarks/orm.py measures both). Whole episodes (up to 60 s = 1500 steps at 25 Hz), so
-# the model sees every position the streaming ORM meets online. One torch thread: the ablation can
-# train beside it, and small matmuls gain little from a second thread.
+# benchmarks/orm.py measures bf16 against float32 (this CPU has AMX; without it bf16 may be slower).
+# Whole episodes (up to 60 s = 1500 steps at 25 Hz), so the model sees every position the streaming
+# ORM meets online. Episodes last 9-60 s, so batches of similar length (length_grouping) and both
+# cores: measured on the CPU dataset, 7.6k valid tokens/s ungrouped on one thread, 16.3k grouped on
+# one, 25.5k grouped on two (B=8, 24 steps each).
 output_dir: outputs/train_orm_cpu
 seed: 0
 dataset_dir: data/collect_cpu
@@ -23,10 +24,11 @@ orm:
 # ~35 % of slot-0 obstacles are static. Curation cannot add these: it keeps every one already.
 mode_oversampling:
   direct_static: 3.0
-epochs: 30
+length_grouping: 16
+epochs: 60
 batch_size: 8
 max_len: 1500
 lr: 0.0003
-max_wall_minutes: 110.0  # the issue allows 2 h; stops after the first epoch past this
-torch_threads: 1
+max_wall_minutes: 90.0  # the issue allows 2 h; stops after the first epoch past this
+torch_threads: 2
 resume: false

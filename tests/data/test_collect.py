@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from probe.config import load_config
-from probe.data.collect import CollectionSpec, CurationConfig, collect
+from probe.data.collect import CollectionSpec, CurationConfig, checkpoint_digests, collect, dataset_header
 from probe.data.controllers import PolicyConfig
 from probe.data.storage import DatasetError, TrajectoryDataset, read_manifest
 from probe.envs.factory import EnvConfig
@@ -82,6 +82,23 @@ def test_resume_refuses_another_config(small):
     out, _ = small
     with pytest.raises(DatasetError, match="another config"):
         collect(_spec(out, seed=1))
+
+
+def test_config_hash_follows_the_checkpoint_bytes(tmp_path):
+    # A retrained policy saved at the same path is another data-defining config.
+    ckpt = tmp_path / "nav.pt"
+    ckpt.write_bytes(b"weights v1")
+    spec = _spec(tmp_path / "ds", policies=[PolicyConfig(id="a"), PolicyConfig(id="n", checkpoint=str(ckpt))])
+    h1 = dataset_header(spec, 3, 0.02, 10)
+    # sha256(b"weights v1"), first 16 hex digits; the scripted policy "a" has no checkpoint.
+    assert checkpoint_digests(spec.policies) == {"n": "13e35c44395f6cad"}
+    assert h1["config"]["checkpoint_sha256"] == {"n": "13e35c44395f6cad"}
+    assert dataset_header(spec, 3, 0.02, 10)["config_hash"] == h1["config_hash"]
+    ckpt.write_bytes(b"weights v2")
+    assert dataset_header(spec, 3, 0.02, 10)["config_hash"] != h1["config_hash"]
+    ckpt.unlink()
+    with pytest.raises(ValueError, match=r"policies\[n\].checkpoint: cannot read"):
+        dataset_header(spec, 3, 0.02, 10)
 
 
 @pytest.mark.parametrize("change, message", [

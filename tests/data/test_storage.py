@@ -211,6 +211,51 @@ def test_sampler_weights_and_errors():
         TrajectorySampler(torch.tensor([0]), torch.tensor([5, 6]))
 
 
+def test_sampler_group_by_length():
+    # Lengths 1..8, 4 batches of 2 per pool: sorted neighbours pair up, so every batch holds two
+    # trajectories whose lengths come from the same sorted pair, and a pool is handed out whole.
+    length = torch.arange(1, 9)
+    start = torch.cat([torch.zeros(1, dtype=torch.int64), length.cumsum(0)[:-1]])
+    s = TrajectorySampler(start, length, group_by_length=4)
+    torch.manual_seed(0)
+    drawn, widths = [], []
+    for _ in range(4):
+        index, info = s.sample(None, 2)
+        drawn.append(info["trajectory"])
+        widths.append(index.shape[1])
+        assert index.shape[1] == int(length[info["trajectory"]].max())
+    assert not s._queue  # the pool of 4 batches is used up after 4 calls
+    pool = torch.cat(drawn)
+    ranked = pool[torch.argsort(length[pool], stable=True)]
+    assert sorted(tuple(sorted(b.tolist())) for b in drawn) == sorted(tuple(sorted(p.tolist())) for p in ranked.view(4, 2))
+    # The padded frames of the grouped batches are at most those of any other pairing of the pool.
+    assert sum(widths) <= sum(int(length[p].max()) for p in pool.view(4, 2))
+    with pytest.raises(ValueError, match="whole trajectories"):
+        TrajectorySampler(start, length, slice_len=2, group_by_length=4)
+    with pytest.raises(ValueError, match=">= 0"):
+        TrajectorySampler(start, length, group_by_length=-1)
+
+
+def test_concat_datasets(tmp_path):
+    # a: episodes 0, 1 (5 and 7 frames); b: episodes 0, 1, 2 (3, 9, 2 frames), curated view of 0 and 2.
+    _dataset(tmp_path / "a", [[5, 7]])
+    _dataset(tmp_path / "b", [[3], [9, 2]])
+    a, b = TrajectoryDataset(tmp_path / "a"), TrajectoryDataset(tmp_path / "b", selection=[0, 2])
+    ds = TrajectoryDataset.concat([a, b])
+    assert len(ds) == 4 and len(ds.storage) == 12 + 14
+    assert ds.meta["start"].tolist() == [0, 5, 12, 24] and ds.meta["length"].tolist() == [5, 7, 3, 2]
+    assert ds.meta["source"].tolist() == [0, 0, 1, 1] and ds.roots == [tmp_path / "a", tmp_path / "b"]
+    # Trajectory 3 is b's episode 2: frames carry (episode, step) in pose[:, :2].
+    assert ds[3]["pose"][:, 0].tolist() == [2, 2] and ds[3]["pose"][:, 1].tolist() == [0, 1]
+    batch, info = ds.replay_buffer(batch_size=16).sample(return_info=True)
+    assert torch.equal(batch["mask"].sum(1), ds.meta["length"][info["trajectory"]])
+    train, val = ds.split(val_fraction=0.5)
+    assert len(train) + len(val) == 4 and train.roots == ds.roots
+    _dataset(tmp_path / "c", [[4]], header=dict(HEADER, policies=["p0", "other"]))
+    with pytest.raises(DatasetError, match="header 'policies'"):
+        TrajectoryDataset.concat([a, TrajectoryDataset(tmp_path / "c")])
+
+
 def test_split_by_scene_seed(tmp_path):
     seeds = torch.arange(10_000)
     val = split_by_seed(seeds, 0.2, seed=0)

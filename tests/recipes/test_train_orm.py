@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from probe.orm import ORMConfig, load_orm_checkpoint
+from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
 from recipes.train_orm import Config, main, mode_weights
 
@@ -30,6 +31,21 @@ def test_trains_checkpoints_and_resumes(tmp_path):
     after = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
     assert before["meta"]["epoch"] == 1 and after["meta"]["epoch"] == 2
     assert after["meta"]["step"] == before["meta"]["step"] + 2
+
+
+def test_two_dataset_dirs_train_as_one(tmp_path):
+    # The fixture twice: twice the trajectories, in one split, with length-grouped batches.
+    out = str(tmp_path / "orm")
+    cfg = Config(output_dir=out, dataset_dir=[FIXTURE, FIXTURE], selection="all", val_fraction=0.3, orm=TINY,
+                 epochs=1, batch_size=2, steps_per_epoch=0, val_batches=1, torch_threads=1, length_grouping=2)
+    main(cfg)
+    meta = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]
+    n = len(TrajectoryDataset(FIXTURE))
+    assert meta["n_train"] + meta["n_val"] == 2 * n
+    assert meta["step"] == meta["n_train"] // 2  # steps_per_epoch=0: one pass over the training split
+    assert meta["dataset_dir"] == [FIXTURE, FIXTURE] and len(meta["dataset_manifest_sha256"]) == 16
+    with pytest.raises(ValueError, match="dataset_dir: name at least one"):
+        main(Config(output_dir=str(tmp_path / "x"), dataset_dir=[], orm=TINY))
 
 
 def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
