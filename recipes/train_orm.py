@@ -24,7 +24,7 @@ from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
 from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
-from probe.data import TrajectoryDataset, read_manifest
+from probe.data import MirrorCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, save_orm_checkpoint
@@ -53,6 +53,10 @@ class Config:
     # Batches of similar-length trajectories: draw this many batches at once and sort them by
     # length (probe.data.TrajectorySampler.group_by_length; 0: off). Fewer padded steps per epoch.
     length_grouping: int = 0
+    # Probability that a training trajectory is reflected about the corridor's centre line
+    # (probe.data.MirrorCorridor: the scene, the robot and the labels are symmetric). Validation
+    # is never reflected.
+    mirror_prob: float = 0.0
     # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
@@ -146,7 +150,8 @@ def main(cfg: Config) -> None:
                          "need at least one of each (collect more, or change val_fraction)")
     train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size,
                                       weights=mode_weights(train_ds.meta["mode"], cfg.mode_oversampling),
-                                      group_by_length=cfg.length_grouping)
+                                      group_by_length=cfg.length_grouping,
+                                      transform=MirrorCorridor(cfg.mirror_prob) if cfg.mirror_prob > 0 else None)
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     loss_fn = ORMLoss(orm)

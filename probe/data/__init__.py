@@ -11,8 +11,10 @@ Modules: :mod:`~probe.data.controllers` (the controller contract, registry, mixt
 :mod:`~probe.data.scripted` (the stand-in controller), :mod:`~probe.data.recording` (episode
 plan, recorder), :mod:`~probe.data.storage` (shards, manifest, TorchRL storage/sampler, reader),
 :mod:`~probe.data.curation` (contact modes, balancing, report), :mod:`~probe.data.collect`
-(parallel resumable collection).
+(parallel resumable collection), :mod:`~probe.data.augment` (replay-buffer transforms: the
+corridor's mirror symmetry).
 """
+from probe.data.augment import MirrorCorridor, mirror_joint_map
 from probe.data.controllers import (ControllerMixture, PolicyConfig, make_controller, register_controller,
                                     registered_controllers)
 from probe.data.curation import CONTACT_MODES, balance, contact_mode, curation_report, format_report
@@ -24,8 +26,8 @@ from probe.data.storage import (DatasetError, DatasetWriter, ShardedFrameStorage
 
 __all__ = [
     "CONTACT_MODES", "ControllerMixture", "DatasetError", "DatasetWriter", "EpisodePlan", "EpisodeSpec",
-    "PolicyConfig", "ScriptedNavParams", "ScriptedNavigator", "ShardedFrameStorage", "TrajectoryDataset",
+    "MirrorCorridor", "PolicyConfig", "ScriptedNavParams", "ScriptedNavigator", "ShardedFrameStorage", "TrajectoryDataset",
     "TrajectoryRecorder", "TrajectorySampler", "balance", "contact_mode", "curation_report", "episode_from_seed",
-    "format_report", "frame_spec", "make_controller", "make_scripted_controller", "read_manifest",
+    "format_report", "frame_spec", "make_controller", "make_scripted_controller", "mirror_joint_map", "read_manifest",
     "register_controller", "registered_controllers", "scene_seeds", "split_by_seed",
 ]

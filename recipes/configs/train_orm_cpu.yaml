@@ -25,6 +25,8 @@ orm:
 mode_oversampling:
   direct_static: 3.0
 length_grouping: 16
+# Half the training trajectories reflected about the corridor's centre line (probe.data.MirrorCorridor).
+mirror_prob: 0.5
 epochs: 60
 batch_size: 8
 max_len: 1500

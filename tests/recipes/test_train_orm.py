@@ -34,10 +34,11 @@ def test_trains_checkpoints_and_resumes(tmp_path):
 
 
 def test_two_dataset_dirs_train_as_one(tmp_path):
-    # The fixture twice: twice the trajectories, in one split, with length-grouped batches.
+    # The fixture twice: twice the trajectories, in one split, with length-grouped, mirrored batches.
     out = str(tmp_path / "orm")
     cfg = Config(output_dir=out, dataset_dir=[FIXTURE, FIXTURE], selection="all", val_fraction=0.3, orm=TINY,
-                 epochs=1, batch_size=2, steps_per_epoch=0, val_batches=1, torch_threads=1, length_grouping=2)
+                 epochs=1, batch_size=2, steps_per_epoch=0, val_batches=1, torch_threads=1, length_grouping=2,
+                 mirror_prob=0.5)
     main(cfg)
     meta = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]
     n = len(TrajectoryDataset(FIXTURE))

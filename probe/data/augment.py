@@ -1,0 +1,107 @@
+"""Data augmentation of sampled trajectories (TorchRL replay-buffer transforms).
+
+:class:`MirrorCorridor` reflects whole trajectories about the corridor's centre line (y = 0):
+the corridor, the robot's start pose (the origin, facing +x), the scene sampler (box y drawn
+symmetrically, yaw 0) and the domain randomisation are all symmetric under y → −y, and so is
+the Go1 (its left legs mirror its right ones) to within a few mm of centre of mass (the
+Menagerie trunk's is 2 mm off the mid-plane). A reflected episode is therefore, to that
+precision, one the simulator could have produced, with its labels reflected: it doubles the
+dataset's variety for free (``tests/data/test_augment.py`` checks the map against the physics). What the reflection does to each key:
+
+==========================  ======================  =========================================
+key                         shape                   reflected
+==========================  ======================  =========================================
+``joint_pos/vel/torque``    (..., T, 12)            legs FR↔FL, RR↔RL; hip abduction negated
+                                                    (all hips rotate about the trunk's +x, so
+                                                    a mirrored abduction is the opposite angle)
+``pose``                    (..., T, 3)             (x, −y, −yaw)
+``command``                 (..., T, 3)             (vx, −vy, −ω)
+``("obstacles", "pose")``   (..., T, S, 3)          (x, −y, −θ); sizes and flags unchanged
+==========================  ======================  =========================================
+
+Each trajectory of a batch is reflected with probability ``prob`` (the global torch RNG, as the
+trajectory sampler, so a resumed training run continues the same stream).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.envs.transforms import Transform
+
+from probe.envs.go1 import JOINT_NAMES
+
+__all__ = ["MirrorCorridor", "mirror_joint_map"]
+
+_MIRROR_LEG = {"FR": "FL", "FL": "FR", "RR": "RL", "RL": "RR"}
+
+
+def mirror_joint_map() -> tuple[torch.Tensor, torch.Tensor]:
+    """(index (12,), sign (12,)): the mirrored joint vector is ``sign * v[..., index]``.
+
+    Built from :data:`probe.envs.go1.JOINT_NAMES` (FR, FL, RR, RL × hip, thigh, calf).
+    """
+    index, sign = [], []
+    for name in JOINT_NAMES:
+        leg, part, _ = name.split("_")
+        index.append(JOINT_NAMES.index(f"{_MIRROR_LEG[leg]}_{part}_joint"))
+        sign.append(-1.0 if part == "hip" else 1.0)
+    return torch.tensor(index), torch.tensor(sign)
+
+
+class MirrorCorridor(Transform):
+    """Reflects sampled trajectories about y = 0 with probability ``prob`` each (see module doc).
+
+    For ``ReplayBuffer(transform=...)``: ``forward(td)`` takes a batch ``[B, T]`` (or ``[T]``,
+    one trajectory) and returns it with the reflected rows changed in place.
+
+    Args:
+        prob: probability that a trajectory is reflected (0: never, 1: always).
+        joint_keys: keys of (…, 12) joint vectors in :data:`probe.envs.go1.JOINT_NAMES` order.
+        planar_keys: keys of (…, 3) planar poses or twists (x, y, yaw): y and yaw change sign.
+    """
+
+    def __init__(
+        self,
+        prob: float = 0.5,
+        *,
+        joint_keys: Sequence[NestedKey] = ("joint_pos", "joint_vel", "joint_torque"),
+        planar_keys: Sequence[NestedKey] = ("pose", "command", ("obstacles", "pose")),
+    ) -> None:
+        if not 0.0 <= prob <= 1.0:
+            raise ValueError(f"MirrorCorridor: prob must lie in [0, 1], got {prob}")
+        super().__init__(in_keys=[], out_keys=[])
+        self.prob = float(prob)
+        self.joint_keys = list(joint_keys)
+        self.planar_keys = list(planar_keys)
+        index, sign = mirror_joint_map()
+        self.register_buffer("joint_index", index)
+        self.register_buffer("joint_sign", sign)
+        self.register_buffer("planar_sign", torch.tensor([1.0, -1.0, -1.0]))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        if len(batch) not in (1, 2):
+            raise ValueError(f"MirrorCorridor expects a batch [B, T] or [T], got {list(batch)}")
+        n = batch[0] if len(batch) == 2 else 1
+        flip = torch.rand(n) < self.prob  # (B,)
+        if not bool(flip.any()):
+            return tensordict
+        rows = flip.nonzero().squeeze(-1)
+        keys = tensordict.keys(include_nested=True)
+        for key in self.joint_keys:
+            if key in keys:
+                v = tensordict.get(key)
+                v = v if len(batch) == 2 else v.unsqueeze(0)
+                v[rows] = v[rows][..., self.joint_index] * self.joint_sign.to(v.dtype)
+        for key in self.planar_keys:
+            if key in keys:
+                v = tensordict.get(key)
+                v = v if len(batch) == 2 else v.unsqueeze(0)
+                v[rows] = v[rows] * self.planar_sign.to(v.dtype)
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("MirrorCorridor augments sampled training data (ReplayBuffer(transform=...)), not an env")
