@@ -64,7 +64,9 @@ class Config:
     plateau_factor: float = 0.5
     plateau_patience: int = 5
     grad_clip: float = 1.0
-    val_batches: int = 20
+    # Validation batches sampled per epoch; 0: the whole validation split once, in order of length
+    # (deterministic, so epochs and runs compare exactly).
+    val_batches: int = 0
     resume: bool = False
     torch_threads: int = 2
     ship_dir: str = ""
@@ -105,15 +107,17 @@ def _manifest_hash(dirs: list[str]) -> str:
 
 
 @torch.no_grad()
-def validate(orm, loss_fn, buffer, n_batches: int, max_len: int) -> dict:
-    """Mean loss terms and t_final metrics over ``n_batches`` validation batches."""
+def validate(orm, loss_fn, batches, max_len: int) -> dict:
+    """Loss terms (weighted by trajectories) and t_final metrics over ``batches`` of validation data."""
     orm.eval()
-    sums, ious, xs, ys = {}, [], [], []
-    for _ in range(n_batches):
-        batch = _crop(buffer.sample(), max_len)
+    sums, n_traj, ious, xs, ys = {}, 0, [], [], []
+    for batch in batches:
+        batch = _crop(batch, max_len)
         out = loss_fn(batch)
+        n = batch.shape[0]
+        n_traj += n
         for k in ("loss_contact", "loss_static", "loss_pose", "loss_size"):
-            sums[k] = sums.get(k, 0.0) + float(out[k])
+            sums[k] = sums.get(k, 0.0) + n * float(out[k])
         pred = orm(batch.copy())["orm"]
         ob = batch["obstacles"]
         contact, mask = ob["contact"].bool() & batch["mask"][..., None], batch["mask"]
@@ -127,7 +131,7 @@ def validate(orm, loss_fn, buffer, n_batches: int, max_len: int) -> dict:
         xs.append(fm.x[ok])
         ys.append(fm.y[ok])
     orm.train()
-    res = {k: v / n_batches for k, v in sums.items()}
+    res = {k: v / max(n_traj, 1) for k, v in sums.items()}
     res["loss"] = sum(res.values())
     iou = np.concatenate(ious) if ious else np.zeros(0)
     res.update({"iou_final": float(np.nanmean(iou)) if iou.size else float("nan"),
@@ -203,7 +207,9 @@ def main(cfg: Config) -> None:
                 loss_value = float(loss.detach())
                 logger.log_scalar("train/loss", loss_value, step=step)
                 bar.set_postfix(loss=f"{loss_value:.4f}")
-        val = validate(orm, loss_fn, val_rb, cfg.val_batches, cfg.max_len)
+        val_data = (val_rb.sample() for _ in range(cfg.val_batches)) if cfg.val_batches else \
+            val_ds.batches(cfg.batch_size, cfg.max_len)
+        val = validate(orm, loss_fn, val_data, cfg.max_len)
         sched.step(val["loss"])
         val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)
         val["lr"] = optim.param_groups[0]["lr"]

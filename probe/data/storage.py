@@ -34,7 +34,7 @@ import shutil
 import time
 import uuid
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -634,6 +634,22 @@ class TrajectoryDataset:
             raise IndexError(f"trajectory {i} out of range for {n}")
         start, length = int(self.meta.get("start")[i]), int(self.meta.get("length")[i])
         return self.storage.get(torch.arange(start, start + length))
+
+    def batches(self, batch_size: int, max_len: int | None = None) -> Iterator[TensorDict]:
+        """Every trajectory once, as TensorDicts [≤ batch_size, T], in order of length.
+
+        For deterministic evaluation (validation, test splits): sorted by length, so each batch
+        is padded little; ``max_len`` crops trajectories to their first ``max_len`` frames.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        length = self.meta.get("length")
+        if max_len is not None:
+            length = length.clamp_max(max_len)
+        start = self.meta.get("start")
+        for rows in torch.argsort(length, stable=True).split(batch_size):
+            t = torch.arange(int(length[rows].max()))
+            yield self.storage.get(torch.where(t < length[rows, None], start[rows, None] + t, -1))
 
     def names(self, field: str) -> list[str]:
         """Names behind an integer metadata field: "difficulty", "policy" or "mode"."""

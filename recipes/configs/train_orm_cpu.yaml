@@ -31,6 +31,6 @@ epochs: 60
 batch_size: 8
 max_len: 1500
 lr: 0.0003
-max_wall_minutes: 90.0  # the issue allows 2 h; stops after the first epoch past this
+max_wall_minutes: 110.0  # the issue allows 2 h; stops after the first epoch past this
 torch_threads: 2
 resume: false

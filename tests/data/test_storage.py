@@ -256,6 +256,18 @@ def test_concat_datasets(tmp_path):
         TrajectoryDataset.concat([a, TrajectoryDataset(tmp_path / "c")])
 
 
+def test_batches_cover_every_trajectory_in_length_order(tmp_path):
+    _dataset(tmp_path, [[5, 9], [2, 7, 4]])
+    ds = TrajectoryDataset(tmp_path)
+    batches = list(ds.batches(batch_size=2, max_len=8))
+    # Lengths 5, 9, 2, 7, 4 cropped to 8 and sorted: (2, 4), (5, 7), (8).
+    assert [b.shape for b in batches] == [torch.Size([2, 4]), torch.Size([2, 7]), torch.Size([1, 8])]
+    assert [b["mask"].sum(1).tolist() for b in batches] == [[2, 4], [5, 7], [8]]
+    assert [int(b["pose"][i, 0, 0]) for b in batches for i in range(b.shape[0])] == [2, 4, 0, 3, 1]
+    with pytest.raises(ValueError, match="batch_size"):
+        next(ds.batches(0))
+
+
 def test_split_by_scene_seed(tmp_path):
     seeds = torch.arange(10_000)
     val = split_by_seed(seeds, 0.2, seed=0)

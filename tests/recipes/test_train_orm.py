@@ -4,10 +4,10 @@ import os
 import pytest
 import torch
 
-from probe.orm import ORMConfig, load_orm_checkpoint
+from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
-from recipes.train_orm import Config, main, mode_weights
+from recipes.train_orm import Config, main, mode_weights, validate
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
 TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
@@ -37,8 +37,7 @@ def test_two_dataset_dirs_train_as_one(tmp_path):
     # The fixture twice: twice the trajectories, in one split, with length-grouped, mirrored batches.
     out = str(tmp_path / "orm")
     cfg = Config(output_dir=out, dataset_dir=[FIXTURE, FIXTURE], selection="all", val_fraction=0.3, orm=TINY,
-                 epochs=1, batch_size=2, steps_per_epoch=0, val_batches=1, torch_threads=1, length_grouping=2,
-                 mirror_prob=0.5)
+                 epochs=1, batch_size=2, steps_per_epoch=0, torch_threads=1, length_grouping=2, mirror_prob=0.5)
     main(cfg)
     meta = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]
     n = len(TrajectoryDataset(FIXTURE))
@@ -47,6 +46,21 @@ def test_two_dataset_dirs_train_as_one(tmp_path):
     assert meta["dataset_dir"] == [FIXTURE, FIXTURE] and len(meta["dataset_manifest_sha256"]) == 16
     with pytest.raises(ValueError, match="dataset_dir: name at least one"):
         main(Config(output_dir=str(tmp_path / "x"), dataset_dir=[], orm=TINY))
+
+
+def test_whole_split_validation_weights_every_trajectory_alike():
+    # val_batches=0 validates on ds.batches(): the loss of the whole split is the mean of the
+    # trajectories' own losses, however the batches fall, and two passes agree exactly.
+    ds = TrajectoryDataset(FIXTURE)
+    torch.manual_seed(0)
+    orm = ORM(TINY)
+    loss_fn = ORMLoss(orm)
+    whole = validate(orm, loss_fn, ds.batches(3), 10_000)
+    singles = [validate(orm, loss_fn, [b], 10_000)["loss"] for b in ds.batches(1)]
+    assert len(singles) == len(ds) > 3
+    assert whole["loss"] == pytest.approx(sum(singles) / len(singles), rel=1e-5)
+    again = validate(orm, loss_fn, ds.batches(3), 10_000)
+    assert all(again[k] == whole[k] for k in ("loss_contact", "loss_static", "loss_pose", "loss_size", "n_obstacles"))
 
 
 def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
