@@ -384,6 +384,15 @@ class ShardedFrameStorage(Storage):
         raise RuntimeError("open a dataset with TrajectoryDataset(root)")
 
 
+def frame_index(start: torch.Tensor, length: torch.Tensor, width: int, t0: torch.Tensor | None = None) -> torch.Tensor:
+    """[B, width] storage frame indices of B trajectories from step ``t0`` (default 0), -1 past their end.
+
+    start, length, t0: (B,) int64 (first frame in the storage, frames, window start).
+    """
+    t = torch.arange(width)[None, :] if t0 is None else t0[:, None] + torch.arange(width)[None, :]
+    return torch.where(t < length[:, None], start[:, None] + t, -1)
+
+
 class TrajectorySampler(Sampler):
     """Samples whole trajectories or windows that never cross a trajectory boundary.
 
@@ -456,9 +465,7 @@ class TrajectorySampler(Sampler):
         else:
             room = (length - self.slice_len).clamp_min(0) + 1
             t0 = (torch.rand(batch_size, generator=self._rng, dtype=torch.float64) * room).long().clamp_max(room - 1)
-        t = t0[:, None] + torch.arange(width)[None, :]
-        index = torch.where(t < length[:, None], self.start[traj, None] + t, torch.full_like(t, -1))
-        return index, {"trajectory": traj, "t0": t0}
+        return frame_index(self.start[traj], length, width, t0), {"trajectory": traj, "t0": t0}
 
     def _draw(self, n: int) -> torch.Tensor:
         """(n,) trajectory rows drawn with replacement, uniformly or by ``weights``."""
@@ -648,8 +655,7 @@ class TrajectoryDataset:
             length = length.clamp_max(max_len)
         start = self.meta.get("start")
         for rows in torch.argsort(length, stable=True).split(batch_size):
-            t = torch.arange(int(length[rows].max()))
-            yield self.storage.get(torch.where(t < length[rows, None], start[rows, None] + t, -1))
+            yield self.storage.get(frame_index(start[rows], length[rows], int(length[rows].max())))
 
     def names(self, field: str) -> list[str]:
         """Names behind an integer metadata field: "difficulty", "policy" or "mode"."""
