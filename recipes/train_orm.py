@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -27,10 +28,22 @@ from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from probe.data import MirrorCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
-from probe.orm import ORM, ORMConfig, ORMLoss, save_orm_checkpoint
+from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
 from probe.orm.slots import first_contact_order, permute_slots
 from probe.policies.trainer import git_commit
 from probe.seeding import rng_state, seed_everything, set_rng_state
+
+
+@dataclass
+class LossWeights:
+    """ORMLoss weights (probe.orm.ORMLoss); the defaults are the authors' (GUIDE §2)."""
+
+    alpha_contact: float = 1.0 / 3.0
+    alpha_static: float = 1.0
+    # Per coordinate of the normalised pose (x·0.25, y, yaw/π): in metres the x weight is
+    # 5·0.25² ≈ 0.31 against y's 10, so x errors barely count unless raised here.
+    alpha_pose: tuple[float, float, float] = (5.0, 10.0, 20.0)
+    alpha_size: float = 3.0
 
 
 @dataclass
@@ -42,6 +55,7 @@ class Config:
     selection: str = "curated"  # the curated subset of the dataset, or "all"
     val_fraction: float = 0.1
     orm: ORMConfig = field(default_factory=lambda: ORMConfig.cpu(autocast_dtype="bfloat16"))
+    loss: LossWeights = field(default_factory=LossWeights)
     epochs: int = 5
     batch_size: int = 16
     max_len: int = 750  # steps at 25 Hz (30 s) from the start of each trajectory
@@ -61,8 +75,18 @@ class Config:
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
     lr: float = 1e-4
+    # "plateau": halve the rate when the validation loss stalls (plateau_factor, plateau_patience,
+    # checked once per epoch). "cosine": decay per step from lr to lr_min over epochs ×
+    # steps_per_epoch, after lr_warmup_steps of linear warm-up; size `epochs` to the wall budget,
+    # since a run stopped by max_wall_minutes ends before the rate has decayed.
+    lr_schedule: str = "plateau"
     plateau_factor: float = 0.5
     plateau_patience: int = 5
+    lr_min: float = 1e-5
+    lr_warmup_steps: int = 200
+    # An ORM checkpoint (orm.pt) whose weights start the run (fine-tuning on more data, say);
+    # its config must match `orm`. Ignored when resuming, which restores the run's own weights.
+    init_from: str = ""
     grad_clip: float = 1.0
     # Validation batches sampled per epoch; 0: the whole validation split once, in order of length
     # (deterministic, so epochs and runs compare exactly).
@@ -104,6 +128,25 @@ def _manifest_hash(dirs: list[str]) -> str:
     manifests = [read_manifest(d) for d in dirs]
     data = manifests[0] if len(manifests) == 1 else manifests
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def make_lr_scheduler(optim: torch.optim.Optimizer, cfg: Config, total_steps: int):
+    """The learning-rate schedule named by ``cfg.lr_schedule`` (see :class:`Config`)."""
+    if cfg.lr_schedule == "plateau":
+        return torch.optim.lr_scheduler.ReduceLROnPlateau(optim, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
+    if cfg.lr_schedule != "cosine":
+        raise ValueError(f"lr_schedule must be 'plateau' or 'cosine', got {cfg.lr_schedule!r}")
+    if not 0.0 <= cfg.lr_min <= cfg.lr:
+        raise ValueError(f"lr_min must be in [0, lr={cfg.lr}], got {cfg.lr_min}")
+    warmup, floor = max(0, cfg.lr_warmup_steps), cfg.lr_min / cfg.lr
+
+    def factor(step: int) -> float:  # multiplies cfg.lr
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+        return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return torch.optim.lr_scheduler.LambdaLR(optim, factor)
 
 
 @torch.no_grad()
@@ -158,9 +201,12 @@ def main(cfg: Config) -> None:
                                       transform=MirrorCorridor(cfg.mirror_prob) if cfg.mirror_prob > 0 else None)
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
-    loss_fn = ORMLoss(orm)
+    if cfg.init_from:
+        orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm).state_dict())
+    loss_fn = ORMLoss(orm, **asdict(cfg.loss))
     optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(optim, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
+    steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
+    sched = make_lr_scheduler(optim, cfg, total_steps=cfg.epochs * steps_per_epoch)
     ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
     arch = {"orm": cfg.orm.to_dict()}
     epoch, step, wall, best, val = 0, 0, 0.0, float("inf"), {}
@@ -173,11 +219,13 @@ def main(cfg: Config) -> None:
         epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
         val = ck["meta"].get("validation", {})
         print(f"resumed from {ckpt} after epoch {epoch}")
-    steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
                 "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_dir": cfg.dataset_dir,
                 "n_train": len(train_ds), "n_val": len(val_ds)}
+    if cfg.init_from:  # the starting weights by content: the path may be overwritten by a later ship
+        with open(cfg.init_from, "rb") as f:
+            manifest["init_from_sha256"] = hashlib.file_digest(f, "sha256").hexdigest()[:16]
     t0 = time.time() - wall
 
     def past_wall() -> bool:
@@ -201,6 +249,8 @@ def main(cfg: Config) -> None:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(orm.parameters(), cfg.grad_clip)
             optim.step()
+            if cfg.lr_schedule == "cosine":
+                sched.step()
             step += 1
             tokens = tokens + batch["mask"].sum()  # a tensor: no sync per step
             if step % 10 == 0:
@@ -210,7 +260,8 @@ def main(cfg: Config) -> None:
         val_data = (val_rb.sample() for _ in range(cfg.val_batches)) if cfg.val_batches else \
             val_ds.batches(cfg.batch_size, cfg.max_len)
         val = validate(orm, loss_fn, val_data, cfg.max_len)
-        sched.step(val["loss"])
+        if cfg.lr_schedule == "plateau":
+            sched.step(val["loss"])
         val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)
         val["lr"] = optim.param_groups[0]["lr"]
         for k, v in val.items():

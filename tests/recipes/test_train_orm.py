@@ -7,7 +7,7 @@ import torch
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
-from recipes.train_orm import Config, main, mode_weights, validate
+from recipes.train_orm import Config, main, make_lr_scheduler, mode_weights, validate
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
 TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
@@ -96,3 +96,35 @@ def test_resume_past_max_wall_minutes_trains_no_further_and_ships(tmp_path):
     assert ck["meta"]["epoch"] == 1 and ck["meta"]["step"] == 1
     manifest = json.load(open(tmp_path / "ship" / "manifest.json"))
     assert manifest["epochs"] == 1 and manifest["validation"]["loss"] == ck["meta"]["validation"]["loss"]
+
+
+def test_cosine_schedule_hand_values():
+    # lr 1e-3 → 1e-4 over 12 steps after 2 warm-up steps: 5e-4, 1e-3 (warm-up), then
+    # 1e-4 + 9e-4·(1 + cos(π·k/10))/2 for k = 1.., reaching 1e-4 at step 12 and staying there.
+    cfg = Config(lr=1e-3, lr_schedule="cosine", lr_min=1e-4, lr_warmup_steps=2)
+    optim = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=cfg.lr)
+    sched = make_lr_scheduler(optim, cfg, total_steps=12)
+    lrs = []
+    for _ in range(14):
+        lrs.append(optim.param_groups[0]["lr"])
+        optim.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(5e-4) and lrs[1] == pytest.approx(1e-3) and lrs[2] == pytest.approx(1e-3)
+    assert lrs[7] == pytest.approx(1e-4 + 9e-4 * 0.5)  # half way: k = 5 of 10
+    assert lrs[12] == pytest.approx(1e-4) and lrs[13] == pytest.approx(1e-4)
+    with pytest.raises(ValueError, match="lr_schedule"):
+        make_lr_scheduler(optim, Config(lr_schedule="step"), total_steps=12)
+
+
+def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
+    first = str(tmp_path / "a")
+    base = dict(dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=1, batch_size=2,
+                steps_per_epoch=1, val_batches=1, torch_threads=1)
+    main(Config(output_dir=first, **base))
+    # lr 0: the fine-tuned weights are exactly those it started from.
+    main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), lr=0.0, lr_min=0.0, **base))
+    a = load_orm_checkpoint(os.path.join(first, "orm.pt")).state_dict()
+    b = load_orm_checkpoint(str(tmp_path / "b" / "orm.pt")).state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    meta = torch.load(str(tmp_path / "b" / "checkpoint.pt"), weights_only=False)["meta"]
+    assert len(meta["init_from_sha256"]) == 16
