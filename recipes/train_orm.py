@@ -207,6 +207,7 @@ def main(cfg: Config) -> None:
     optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     sched = make_lr_scheduler(optim, cfg, total_steps=cfg.epochs * steps_per_epoch)
+    sched_per_step = cfg.lr_schedule == "cosine"  # else once per epoch, on the validation loss
     ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
     arch = {"orm": cfg.orm.to_dict()}
     epoch, step, wall, best, val = 0, 0, 0.0, float("inf"), {}
@@ -249,7 +250,7 @@ def main(cfg: Config) -> None:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(orm.parameters(), cfg.grad_clip)
             optim.step()
-            if cfg.lr_schedule == "cosine":
+            if sched_per_step:
                 sched.step()
             step += 1
             tokens = tokens + batch["mask"].sum()  # a tensor: no sync per step
@@ -260,7 +261,7 @@ def main(cfg: Config) -> None:
         val_data = (val_rb.sample() for _ in range(cfg.val_batches)) if cfg.val_batches else \
             val_ds.batches(cfg.batch_size, cfg.max_len)
         val = validate(orm, loss_fn, val_data, cfg.max_len)
-        if cfg.lr_schedule == "plateau":
+        if not sched_per_step:
             sched.step(val["loss"])
         val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)
         val["lr"] = optim.param_groups[0]["lr"]
