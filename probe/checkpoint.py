@@ -7,6 +7,7 @@ the caller expects and raises :class:`CheckpointError` naming the file and the f
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 import torch
 from probe.errors import UserError
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_write_bytes", "atomic_torch_save",
+__all__ = ["CheckpointError", "file_sha256", "save_checkpoint", "load_checkpoint", "atomic_write_bytes", "atomic_torch_save",
            "atomic_write_json"]
 
 FORMAT = 1
@@ -22,6 +23,12 @@ FORMAT = 1
 
 class CheckpointError(UserError, ValueError):
     """A missing, corrupt or mismatched checkpoint."""
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the SHA-256 of a file's bytes: names a checkpoint by content in manifests."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()[:16]
 
 
 def _atomic_replace(path: str, write) -> None:

@@ -24,7 +24,7 @@ import torch
 from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
-from probe.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from probe.checkpoint import atomic_write_json, file_sha256, load_checkpoint, save_checkpoint
 from probe.data import MirrorCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
@@ -225,8 +225,7 @@ def main(cfg: Config) -> None:
                 "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_dir": cfg.dataset_dir,
                 "n_train": len(train_ds), "n_val": len(val_ds)}
     if cfg.init_from:  # the starting weights by content: the path may be overwritten by a later ship
-        with open(cfg.init_from, "rb") as f:
-            manifest["init_from_sha256"] = hashlib.file_digest(f, "sha256").hexdigest()[:16]
+        manifest["init_from_sha256"] = file_sha256(cfg.init_from)
     t0 = time.time() - wall
 
     def past_wall() -> bool:

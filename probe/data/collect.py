@@ -39,6 +39,7 @@ from typing import Callable, Literal, Sequence
 import numpy as np
 import torch
 
+from probe.checkpoint import file_sha256
 from probe.config import from_dict, to_dict
 from probe.data.controllers import ControllerMixture, PolicyConfig, make_controller
 from probe.data.curation import CONTACT_MODES, STREAM_CURATION, balance, curation_report, format_report
@@ -122,8 +123,7 @@ def checkpoint_digests(policies: Sequence[PolicyConfig]) -> dict[str, str]:
         if p.checkpoint is None:
             continue
         try:
-            with open(p.checkpoint, "rb") as f:
-                out[p.id] = hashlib.file_digest(f, "sha256").hexdigest()[:16]
+            out[p.id] = file_sha256(p.checkpoint)
         except OSError as e:
             raise ValueError(f"policies[{p.id}].checkpoint: cannot read {p.checkpoint} ({e.strerror})") from None
     return out
