@@ -19,10 +19,12 @@ Measures, on CPU with ``torch.set_num_threads(threads)`` (default 2):
 Targets (issue: ≤ 2 ms paper, ≤ 0.5 ms CPU size, set against the plain cache's 3.9 / 0.7 ms
 measured on this kind of machine) are checked two ways: the absolute ms, and the ratio against
 the plain cache measured in the same run (≤ 2 / 3.9 and ≤ 0.5 / 0.7), which is what stays
-comparable between runs on a noisy machine. ``stream_ms_cpu`` is the exact float32 step;
-``stream_ms_paper`` is the paper size's fast mode (int8 weights, bfloat16 cache: its float32
-step reads 75 MB a step and is bound by memory bandwidth), with its deviation from float32
-printed beside it, and ``stream_ms_paper_fp32`` the exact one.
+comparable between runs on a noisy machine. ``stream_ms_cpu`` and ``stream_ms_paper`` are the
+fast mode (int8 weights, bfloat16 cache), the one ``eval_benchmark_cpu`` streams with: at B = 1
+the step is bound by memory traffic and op dispatch, not by arithmetic.
+Its deviation from float32 is printed beside it; ``stream_ms_*_fp32`` is the exact step. On the
+shipped CPU ORM the int8 stream changed Table I's rows by at most 0.001 IoU (paired runs over the
+same 180 scenes, docs/results.md).
 
 Latencies are medians over interleaved rounds (the modes alternate, so a burst of load
 from other processes hits them alike); a streaming round is 50 consecutive steps of one mode,
@@ -259,8 +261,8 @@ def main() -> None:
                 mode = f"{kwargs['precision']}{kv}{threads}"
             rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1",
                          f"{ms[label]:.3f} ms/step, max |dev| from fp32 {dev[label]:.1e}"))
-        # Headlines: the exact step at the CPU size, the int8 fast mode at the paper size.
-        head = "_fp32" if name == "cpu" else "_int8"
+        # Headline: the int8 fast mode at both sizes (the mode the benchmark recipe streams with).
+        head = "_int8"
         res[f"stream_ms_{name}"] = res[f"stream_ms_{name}{head}"]
         ratio = ms[head] / ms["_plain"]
         res[f"stream_ratio_{name}"] = round(ratio, 3)

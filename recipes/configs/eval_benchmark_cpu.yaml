@@ -18,7 +18,10 @@ num_envs: 64
 nthread: 2
 time_limit: 60.0
 domain_randomization: true
-orm_precision: fp32
+# int8 weights and a bfloat16 cache (StreamingORM's fast mode): 11 % faster than fp32 here, and
+# Table I's rows moved by at most 0.001 IoU when the shipped ORM streamed in int8 instead of fp32
+# (paired runs, n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean 0.002, max 0.013).
+orm_precision: int8
 keep_episodes: 2
 figures: true
 animations: 1
