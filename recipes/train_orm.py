@@ -184,6 +184,13 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
     return res
 
 
+def _val_data(cfg: Config, val_rb, val_ds):
+    """Validation batches: ``val_batches`` sampled ones, or (0) the whole split once, by length."""
+    if cfg.val_batches:
+        return (val_rb.sample() for _ in range(cfg.val_batches))
+    return val_ds.batches(cfg.batch_size, cfg.max_len)
+
+
 def main(cfg: Config) -> None:
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
@@ -210,7 +217,7 @@ def main(cfg: Config) -> None:
     sched_per_step = cfg.lr_schedule == "cosine"  # else once per epoch, on the validation loss
     ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
     arch = {"orm": cfg.orm.to_dict()}
-    epoch, step, wall, best, val = 0, 0, 0.0, float("inf"), {}
+    epoch, step, wall, best, val, val_init = 0, 0, 0.0, float("inf"), {}, None
     if cfg.resume and os.path.exists(ckpt):
         ck = load_checkpoint(ckpt, "orm_train", arch)
         orm.load_state_dict(ck["state"]["orm"])
@@ -219,6 +226,7 @@ def main(cfg: Config) -> None:
         set_rng_state(ck["state"]["rng"])
         epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
         val = ck["meta"].get("validation", {})
+        val_init = ck["meta"].get("validation_init")
         print(f"resumed from {ckpt} after epoch {epoch}")
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
@@ -231,6 +239,15 @@ def main(cfg: Config) -> None:
     def past_wall() -> bool:
         return bool(cfg.max_wall_minutes) and time.time() - t0 >= 60.0 * cfg.max_wall_minutes
 
+    if cfg.init_from and epoch == 0:
+        # The starting weights on this run's validation split: the fine-tune's gain, measured on
+        # the same trajectories and metric as every epoch after it.
+        val_init = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len)
+        for k, v in val_init.items():
+            logger.log_scalar(f"val/{k}", v, step=0)
+        print("init_from: " + ", ".join(f"{k}={v:.4g}" for k, v in val_init.items()))
+    if val_init is not None:
+        manifest["validation_init"] = val_init
     epochs_done = epoch
     # A resumed run whose last epoch already ended past max_wall_minutes trains no further
     # (it still writes metrics and ships): the limit is the run's, not the invocation's.
@@ -257,9 +274,7 @@ def main(cfg: Config) -> None:
                 loss_value = float(loss.detach())
                 logger.log_scalar("train/loss", loss_value, step=step)
                 bar.set_postfix(loss=f"{loss_value:.4f}")
-        val_data = (val_rb.sample() for _ in range(cfg.val_batches)) if cfg.val_batches else \
-            val_ds.batches(cfg.batch_size, cfg.max_len)
-        val = validate(orm, loss_fn, val_data, cfg.max_len)
+        val = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len)
         if not sched_per_step:
             sched.step(val["loss"])
         val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)

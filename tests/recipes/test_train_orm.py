@@ -119,8 +119,9 @@ def test_cosine_schedule_hand_values():
 def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
     first = str(tmp_path / "a")
     base = dict(dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=1, batch_size=2,
-                steps_per_epoch=1, val_batches=1, torch_threads=1)
+                steps_per_epoch=1, val_batches=0, torch_threads=1)
     main(Config(output_dir=first, **base))
+    assert "validation_init" not in torch.load(os.path.join(first, "checkpoint.pt"), weights_only=False)["meta"]
     # lr 0: the fine-tuned weights are exactly those it started from.
     main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), lr=0.0, lr_min=0.0, **base))
     a = load_orm_checkpoint(os.path.join(first, "orm.pt")).state_dict()
@@ -128,3 +129,7 @@ def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
     meta = torch.load(str(tmp_path / "b" / "checkpoint.pt"), weights_only=False)["meta"]
     assert len(meta["init_from_sha256"]) == 16
+    # The starting weights are validated on the run's split before training: with lr 0 and the
+    # whole split validated in order, that is exactly the epoch's own validation.
+    init, final = meta["validation_init"], meta["validation"]
+    assert all(init[k] == final[k] for k in ("loss_contact", "loss_static", "loss_pose", "loss_size", "n_obstacles"))
