@@ -20,8 +20,10 @@ Targets (issue: ≤ 2 ms paper, ≤ 0.5 ms CPU size, set against the plain cache
 measured on this kind of machine) are checked two ways: the absolute ms, and the ratio against
 the plain cache measured in the same run (≤ 2 / 3.9 and ≤ 0.5 / 0.7), which is what stays
 comparable between runs on a noisy machine. ``stream_ms_cpu`` and ``stream_ms_paper`` are the
-fast mode (int8 weights, bfloat16 cache), the one ``eval_benchmark_cpu`` streams with: at B = 1
-the step is bound by memory traffic and op dispatch, not by arithmetic.
+mode ``eval_benchmark_cpu`` streams with (``orm_precision: auto``): the fast mode (int8 weights,
+bfloat16 cache) where the CPU has native bfloat16, else the exact fp32 step (on an AVX2-only CPU
+the emulated bfloat16 makes the fast modes slower). At B = 1 the step is bound by memory traffic
+and op dispatch, not by arithmetic.
 Its deviation from float32 is printed beside it; ``stream_ms_*_fp32`` is the exact step. On the
 shipped CPU ORM the int8 stream changed Table I's rows by at most 0.001 IoU (paired runs over the
 same 180 scenes, docs/results.md).
@@ -51,6 +53,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from probe.orm import ORM, ORMConfig, ORMLoss, ORMNet, StreamingORM  # noqa: E402
 from probe.orm.model import apply_rope, rope_cis  # noqa: E402
+from probe.orm.streaming import resolve_precision  # noqa: E402
 
 HISTORY = 1500  # 60 s at 25 Hz: the longest episode, the training context
 Q_DEFAULT = torch.tensor((0.0, 0.9, -1.8) * 4)
@@ -261,8 +264,9 @@ def main() -> None:
                 mode = f"{kwargs['precision']}{kv}{threads}"
             rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1",
                          f"{ms[label]:.3f} ms/step, max |dev| from fp32 {dev[label]:.1e}"))
-        # Headline: the int8 fast mode at both sizes (the mode the benchmark recipe streams with).
-        head = "_int8"
+        # Headline: the mode eval_benchmark_cpu streams with (precision "auto": int8 where the
+        # CPU has native bfloat16, else the exact fp32 step, which is faster there).
+        head = f"_{resolve_precision('auto')}"
         res[f"stream_ms_{name}"] = res[f"stream_ms_{name}{head}"]
         ratio = ms[head] / ms["_plain"]
         res[f"stream_ratio_{name}"] = round(ratio, 3)
@@ -277,8 +281,10 @@ def main() -> None:
     res["bandwidth_gb_s"] = round(min(bw0, bandwidth_gb_s()), 1)
     res["loadavg_1min"] = round(max(load0, os.getloadavg()[0]), 2)
     res["threads"] = args.threads
+    res["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     res["wall_s"] = round(time.perf_counter() - t_start, 1)
-    rows.append(("machine", f"{args.threads} threads", f"{res['bandwidth_gb_s']} GB/s read (50 MB), load {res['loadavg_1min']}"))
+    rows.append(("machine", f"{args.threads} threads", f"{res['bandwidth_gb_s']} GB/s read (50 MB), load "
+                 f"{res['loadavg_1min']}, {res['cpu_capability']}, native bf16 {resolve_precision('auto') == 'int8'}"))
 
     w = [max(len(r[i]) for r in rows) for i in range(3)]
     print(f"{'measure':<{w[0]}}  {'setting':<{w[1]}}  result")

@@ -17,6 +17,7 @@ import json
 import math
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -191,7 +192,21 @@ def _val_data(cfg: Config, val_rb, val_ds):
     return val_ds.batches(cfg.batch_size, cfg.max_len)
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU runs bfloat16 matmuls natively (AVX512-BF16 or AMX, as oneDNN sees it)."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def warn_slow_autocast(cfg: Config) -> None:
+    """Warns when ``orm.autocast_dtype`` is bfloat16 on a CPU that emulates it (AVX2 only)."""
+    if cfg.orm.autocast_dtype == "bfloat16" and not cpu_has_native_bf16():
+        warnings.warn(f"orm.autocast_dtype: bfloat16 on a CPU without native bfloat16 "
+                      f"({torch.backends.cpu.get_cpu_capability()}): a training step runs ~10x slower than "
+                      "float32 here; set orm.autocast_dtype=null", RuntimeWarning, stacklevel=2)
+
+
 def main(cfg: Config) -> None:
+    warn_slow_autocast(cfg)
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     os.makedirs(cfg.output_dir, exist_ok=True)

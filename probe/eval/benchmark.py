@@ -122,7 +122,7 @@ class BenchmarkConfig:
     time_limit: float = 60.0
     domain_randomization: bool = True
     scripted_speed: float = 0.3
-    orm_precision: Literal["fp32", "bf16", "int8"] = "fp32"
+    orm_precision: Literal["fp32", "bf16", "int8", "auto"] = "fp32"  # StreamingORM's; timing records the resolved one
     keep_episodes: int = 2
     torch_threads: int = 1
 
@@ -498,7 +498,9 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     wall = time.perf_counter() - t_start
     result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
                                  "num_envs": B, "nav_steps": steps,
-                                 "ms_per_env_step": 1e3 * wall / max(1, steps * B)}
+                                 "ms_per_env_step": 1e3 * wall / max(1, steps * B),
+                                 "orm_precision": {k: e.stream.precision for k, e in estimators.items()
+                                                   if isinstance(e, _ORMEstimator)}}
     if log is not None:
         log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, B={B})")
 

@@ -54,9 +54,9 @@ from .config import CHANNEL_DIMS, N_TARGETS
 from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
 from .normalization import wrap_angle
 
-__all__ = ["StepwiseModule", "StreamingORM"]
+__all__ = ["StepwiseModule", "StreamingORM", "resolve_precision"]
 
-_PRECISIONS = ("fp32", "bf16", "int8")
+_PRECISIONS = ("fp32", "bf16", "int8", "auto")
 _TWO_PI = 2.0 * math.pi
 
 
@@ -70,6 +70,15 @@ def _mkldnn_bf16_ok() -> bool:
         return True
     except Exception:  # any missing op or unsupported CPU: use the portable path
         return False
+
+
+def resolve_precision(precision: str) -> str:
+    """``"auto"`` → ``"int8"`` where the CPU runs bfloat16 natively (the int8 kernel and the
+    bfloat16 cache compute in it), else ``"fp32"``: on an AVX2-only CPU the emulated bfloat16
+    made the int8 step ~2.5x slower than fp32 (B = 64, CPU size). Other values pass through."""
+    if precision != "auto":
+        return precision
+    return "int8" if _mkldnn_bf16_ok() and _int8_ok() else "fp32"
 
 
 def _int8_ok() -> bool:
@@ -171,7 +180,9 @@ class StreamingORM(StepwiseModule):
         orm: :class:`~probe.orm.ORM` or :class:`~probe.orm.ORMNet` (eval semantics are used).
         batch_size: number of streams ``B``.
         context: window in steps (default: the model's training context).
-        precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc).
+        precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc),
+            or ``"auto"`` (:func:`resolve_precision`: int8 where bfloat16 is native, else fp32);
+            the attribute ``precision`` holds the resolved mode.
         kv_dtype: dtype of the key/value cache; default float32 for ``"fp32"``, bfloat16 for
             the fast modes (halves the attention's memory traffic).
         num_threads: intra-op threads during a step (restored after it): an int, or None
@@ -216,6 +227,7 @@ class StreamingORM(StepwiseModule):
             raise ValueError(f"orm must be an ORM or ORMNet, got {type(orm).__name__}")
         if precision not in _PRECISIONS:
             raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
+        precision = resolve_precision(precision)
         if not isinstance(batch_size, int) or batch_size <= 0:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         cfg = net.config

@@ -18,10 +18,12 @@ num_envs: 64
 nthread: 2
 time_limit: 60.0
 domain_randomization: true
-# int8 weights and a bfloat16 cache (StreamingORM's fast mode): 11 % faster than fp32 here, and
-# Table I's rows moved by at most 0.001 IoU when the shipped ORM streamed in int8 instead of fp32
-# (paired runs, n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean 0.002, max 0.013).
-orm_precision: int8
+# auto: int8 weights and a bfloat16 cache (StreamingORM's fast mode) where the CPU has native
+# bfloat16, else exact fp32. On such a host int8 was 11 % faster than fp32, and Table I's rows
+# moved by at most 0.001 IoU when the shipped ORM streamed in int8 instead of fp32 (paired runs,
+# n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean 0.002, max 0.013). On an AVX2-only
+# CPU the emulated bfloat16 made the int8 step 2.5x slower than fp32 (B = 64).
+orm_precision: auto
 keep_episodes: 2
 figures: true
 animations: 1

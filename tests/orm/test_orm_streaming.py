@@ -127,6 +127,18 @@ def test_fast_modes_close_to_fp32(net, precision, kv_dtype):
     assert _max_diff(ref, fast) <= 0.05 * scale
 
 
+def test_auto_precision_is_int8_only_where_bfloat16_is_native(net, monkeypatch):
+    import probe.orm.streaming as streaming
+
+    monkeypatch.setattr(streaming, "_mkldnn_bf16_ok", lambda: False)  # an AVX2-only CPU
+    assert StreamingORM(net, 1, precision="auto").precision == "fp32"
+    assert StreamingORM(net, 1, precision="auto").kv_cache.dtype == torch.float32
+    monkeypatch.setattr(streaming, "_mkldnn_bf16_ok", lambda: True)
+    expected = "int8" if streaming._int8_ok() else "fp32"
+    assert StreamingORM(net, 1, precision="auto").precision == expected
+    assert streaming.resolve_precision("bf16") == "bf16"  # explicit modes pass through
+
+
 def test_bad_arguments(net):
     with pytest.raises(ValueError, match="precision"):
         StreamingORM(net, 1, precision="fp8")

@@ -1,5 +1,6 @@
 import json
 import os
+import warnings
 
 import pytest
 import torch
@@ -7,7 +8,8 @@ import torch
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
-from recipes.train_orm import Config, main, make_lr_scheduler, mode_weights, validate
+import recipes.train_orm as train_orm
+from recipes.train_orm import Config, main, make_lr_scheduler, mode_weights, validate, warn_slow_autocast
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
 TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
@@ -133,3 +135,15 @@ def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
     # whole split validated in order, that is exactly the epoch's own validation.
     init, final = meta["validation_init"], meta["validation"]
     assert all(init[k] == final[k] for k in ("loss_contact", "loss_static", "loss_pose", "loss_size", "n_obstacles"))
+
+
+def test_bfloat16_autocast_on_a_cpu_without_it_warns(monkeypatch):
+    bf16 = Config(orm=ORMConfig.cpu(autocast_dtype="bfloat16"))
+    monkeypatch.setattr(train_orm, "cpu_has_native_bf16", lambda: False)
+    with pytest.warns(RuntimeWarning, match="orm.autocast_dtype: bfloat16"):
+        warn_slow_autocast(bf16)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_slow_autocast(Config(orm=ORMConfig.cpu(autocast_dtype=None)))  # float32: nothing to say
+        monkeypatch.setattr(train_orm, "cpu_has_native_bf16", lambda: True)
+        warn_slow_autocast(bf16)
