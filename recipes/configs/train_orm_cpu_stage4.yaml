@@ -5,7 +5,7 @@
 # output_dir=data/collect_cpu_seed2 curation.targets.multi_static=0 (stopped at the time budget,
 # then curated with n_trajectories=<collected>). The validation split is of that collection too,
 # so `validation_init` in the manifest is the stage-3 model on unseen trajectories.
-# Outcome (session 8, 4 epochs in 27 min, float32 on an AVX2 host): validation IoU at t_final
+# Outcome (session 8, 4 epochs in 23 min, float32 on an AVX2 host): validation IoU at t_final
 # 0.415 -> 0.416 (971 obstacles; loss 1.720 -> 1.681), within noise, so it was NOT shipped: the
 # shipped ORM is still stage 3. A longer run (stage 3 needed 14 epochs) is the next thing to try.
 # Why fresh data alone: stage 3's gain came from data (+2.4x trajectories), its training loss
