@@ -31,6 +31,7 @@ from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
 from probe.orm.slots import first_contact_order, permute_slots
+from probe.orm.streaming import native_bf16_ok
 from probe.policies.trainer import git_commit
 from probe.seeding import rng_state, seed_everything, set_rng_state
 
@@ -192,14 +193,9 @@ def _val_data(cfg: Config, val_rb, val_ds):
     return val_ds.batches(cfg.batch_size, cfg.max_len)
 
 
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU runs bfloat16 matmuls natively (AVX512-BF16 or AMX, as oneDNN sees it)."""
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-
-
 def warn_slow_autocast(cfg: Config) -> None:
     """Warns when ``orm.autocast_dtype`` is bfloat16 on a CPU that emulates it (AVX2 only)."""
-    if cfg.orm.autocast_dtype == "bfloat16" and not cpu_has_native_bf16():
+    if cfg.orm.autocast_dtype == "bfloat16" and not native_bf16_ok():
         warnings.warn(f"orm.autocast_dtype: bfloat16 on a CPU without native bfloat16 "
                       f"({torch.backends.cpu.get_cpu_capability()}): a training step runs ~10x slower than "
                       "float32 here; set orm.autocast_dtype=null", RuntimeWarning, stacklevel=2)

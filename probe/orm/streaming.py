@@ -54,13 +54,15 @@ from .config import CHANNEL_DIMS, N_TARGETS
 from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
 from .normalization import wrap_angle
 
-__all__ = ["StepwiseModule", "StreamingORM", "resolve_precision"]
+__all__ = ["StepwiseModule", "StreamingORM", "native_bf16_ok", "resolve_precision"]
 
 _PRECISIONS = ("fp32", "bf16", "int8", "auto")
 _TWO_PI = 2.0 * math.pi
 
 
-def _mkldnn_bf16_ok() -> bool:
+def native_bf16_ok() -> bool:
+    """Whether this CPU runs bfloat16 matmuls natively (AVX512-BF16 or AMX, as oneDNN sees it)
+    and this torch build has the oneDNN bfloat16 linear the ``"bf16"`` mode uses."""
     try:
         if not (torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()):
             return False
@@ -78,7 +80,7 @@ def resolve_precision(precision: str) -> str:
     made the int8 step ~2.5x slower than fp32 (B = 64, CPU size). Other values pass through."""
     if precision != "auto":
         return precision
-    return "int8" if _mkldnn_bf16_ok() and _int8_ok() else "fp32"
+    return "int8" if native_bf16_ok() and _int8_ok() else "fp32"
 
 
 def _int8_ok() -> bool:
@@ -256,7 +258,7 @@ class StreamingORM(StepwiseModule):
         self.net = net
         self.config = cfg
         self.batch_size, self.context, self.precision, self.num_threads = batch_size, context, precision, num_threads
-        self._mkldnn = precision == "bf16" and _mkldnn_bf16_ok()
+        self._mkldnn = precision == "bf16" and native_bf16_ok()
         H, hd, L = cfg.n_heads, cfg.head_dim, cfg.n_layers
         dev = next(net.parameters()).device
         # Preallocated state; everything below is reused in place at every step.

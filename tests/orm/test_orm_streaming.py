@@ -130,10 +130,10 @@ def test_fast_modes_close_to_fp32(net, precision, kv_dtype):
 def test_auto_precision_is_int8_only_where_bfloat16_is_native(net, monkeypatch):
     import probe.orm.streaming as streaming
 
-    monkeypatch.setattr(streaming, "_mkldnn_bf16_ok", lambda: False)  # an AVX2-only CPU
+    monkeypatch.setattr(streaming, "native_bf16_ok", lambda: False)  # an AVX2-only CPU
     assert StreamingORM(net, 1, precision="auto").precision == "fp32"
     assert StreamingORM(net, 1, precision="auto").kv_cache.dtype == torch.float32
-    monkeypatch.setattr(streaming, "_mkldnn_bf16_ok", lambda: True)
+    monkeypatch.setattr(streaming, "native_bf16_ok", lambda: True)
     expected = "int8" if streaming._int8_ok() else "fp32"
     assert StreamingORM(net, 1, precision="auto").precision == expected
     assert streaming.resolve_precision("bf16") == "bf16"  # explicit modes pass through

@@ -139,11 +139,11 @@ def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
 
 def test_bfloat16_autocast_on_a_cpu_without_it_warns(monkeypatch):
     bf16 = Config(orm=ORMConfig.cpu(autocast_dtype="bfloat16"))
-    monkeypatch.setattr(train_orm, "cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr(train_orm, "native_bf16_ok", lambda: False)
     with pytest.warns(RuntimeWarning, match="orm.autocast_dtype: bfloat16"):
         warn_slow_autocast(bf16)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         warn_slow_autocast(Config(orm=ORMConfig.cpu(autocast_dtype=None)))  # float32: nothing to say
-        monkeypatch.setattr(train_orm, "cpu_has_native_bf16", lambda: True)
+        monkeypatch.setattr(train_orm, "native_bf16_ok", lambda: True)
         warn_slow_autocast(bf16)
