@@ -7,7 +7,8 @@
 # so `validation_init` in the manifest is the stage-3 model on unseen trajectories.
 # Outcome (session 8, 4 epochs in 23 min, float32 on an AVX2 host): validation IoU at t_final
 # 0.415 -> 0.416 (971 obstacles; loss 1.720 -> 1.681), within noise, so it was NOT shipped: the
-# shipped ORM is still stage 3. A longer run (stage 3 needed 14 epochs) is the next thing to try.
+# shipped ORM is still stage 3. lr=4e-5 lr_min=5e-6 epochs=5 (30 min) gave 0.418. A longer run
+# (stage 3 needed 14 epochs) is the next thing to try.
 # Why fresh data alone: stage 3's gain came from data (+2.4x trajectories), its training loss
 # was still well below the validation loss, and the earlier collections are what stage 3
 # already fitted.
