@@ -26,8 +26,8 @@ orm:
   decoder_hidden: 128
   n_slots: 3
   context: 1500
-  # float32: on an AVX2-only CPU (no AVX512-BF16/AMX) bfloat16 autocast made a step ~15x slower
-  # (5-7 s against 0.6 s, B = 8); the earlier stages ran bfloat16 on hosts with native support.
+  # float32: on an AVX2-only CPU (no AVX512-BF16/AMX) bfloat16 autocast made a step ~10x slower
+  # (5-7 s against ~0.5 s, B = 8); the earlier stages ran bfloat16 on hosts with native support.
   autocast_dtype: null
 loss:
   alpha_pose: [80.0, 10.0, 20.0]
