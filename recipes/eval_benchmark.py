@@ -15,6 +15,8 @@ ours ± CI with the paper's figure in parentheses), ``table.csv`` and ``table_<e
 ``records.jsonl`` (one line per scored obstacle), ``scenes.jsonl`` (one line per scene),
 ``episodes/`` (the first ``keep_episodes`` scenes of each difficulty, whole) and ``figures/``
 (a reconstruction figure per kept episode, and ``animations`` GIFs with the MuJoCo render).
+``compare_orms`` scores more ORMs on the same rollouts: their rows join ``table.md``, with their
+own ``table_<name>.md/.csv`` and records.
 """
 from __future__ import annotations
 
@@ -38,6 +40,9 @@ class Config(BenchmarkConfig):
     figures: bool = True  # a reconstruction figure (PNG) per kept episode
     animations: int = 1  # kept episodes (in order) animated as GIFs beside the MuJoCo render
     animation_stride: int = 5  # frames per animation frame (5: 5 fps of the 25 Hz steps)
+    # More ORMs scored on the very same rollouts beside ``orm_checkpoint`` (estimator name →
+    # checkpoint): a candidate against the shipped model without the noise of other scenes.
+    compare_orms: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 def make_figures(episode_paths, out_dir, *, estimator: str, animations: int, stride: int) -> list[Path]:
@@ -61,7 +66,10 @@ def main(cfg: Config) -> None:
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.output_dir)
     bench = BenchmarkConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(BenchmarkConfig)})
-    result = evaluate(bench, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None)
+    if "orm" in cfg.compare_orms:
+        raise ValueError("compare_orms: the name 'orm' is orm_checkpoint's; pick another")
+    orms = ({"orm": cfg.orm_checkpoint} if cfg.orm_checkpoint else {}) | dict(cfg.compare_orms)
+    result = evaluate(bench, orms, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None)
     main_estimator = result.estimators[0]
     extra = {"config": dataclasses.asdict(cfg),
              "seeds": {"scene_key": f"RandomState([{EVAL_SCENE_TAG:#x}, {cfg.seed}, difficulty index, scene index])",

@@ -22,11 +22,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from torchrl.envs.transforms import Compose
 from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
 from probe.checkpoint import atomic_write_json, file_sha256, load_checkpoint, save_checkpoint
-from probe.data import MirrorCorridor, TrajectoryDataset, read_manifest
+from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
@@ -73,6 +74,9 @@ class Config:
     # (probe.data.MirrorCorridor: the scene, the robot and the labels are symmetric). Validation
     # is never reflected.
     mirror_prob: float = 0.0
+    # Half-width (m) of a uniform shift of each training trajectory along the corridor
+    # (probe.data.ShiftCorridor: robot and boxes together, x only; 0: off). Validation is never shifted.
+    shift_x: float = 0.0
     # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
@@ -193,6 +197,13 @@ def _val_data(cfg: Config, val_rb, val_ds):
     return val_ds.batches(cfg.batch_size, cfg.max_len)
 
 
+def train_transform(cfg: Config) -> Compose | None:
+    """The training split's augmentation: reflection (``mirror_prob``), then shift (``shift_x``)."""
+    parts = ([MirrorCorridor(cfg.mirror_prob)] if cfg.mirror_prob > 0 else []) + (
+        [ShiftCorridor(cfg.shift_x)] if cfg.shift_x > 0 else [])
+    return Compose(*parts) if parts else None
+
+
 def warn_slow_autocast(cfg: Config) -> None:
     """Warns when ``orm.autocast_dtype`` is bfloat16 on a CPU that emulates it (AVX2 only)."""
     if cfg.orm.autocast_dtype == "bfloat16" and not native_bf16_ok():
@@ -216,7 +227,7 @@ def main(cfg: Config) -> None:
     train_rb = train_ds.replay_buffer(batch_size=cfg.batch_size,
                                       weights=mode_weights(train_ds.meta["mode"], cfg.mode_oversampling),
                                       group_by_length=cfg.length_grouping,
-                                      transform=MirrorCorridor(cfg.mirror_prob) if cfg.mirror_prob > 0 else None)
+                                      transform=train_transform(cfg))
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     if cfg.init_from:

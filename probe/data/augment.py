@@ -21,6 +21,13 @@ key                         shape                   reflected
 
 Each trajectory of a batch is reflected with probability ``prob`` (the global torch RNG, as the
 trajectory sampler, so a resumed training run continues the same stream).
+
+:class:`ShiftCorridor` translates whole trajectories along the corridor (x → x + Δx, one Δx per
+trajectory): the floor and the side walls do not change along x, so pushing a box 0.3 m further
+down the corridor is the same physics, and the joint data, twists and commands are unchanged.
+What it changes is the start (and the back wall 0.75 m behind it), which the ORM never sees
+except through the robot's first pose. It blurs the absolute-x prior of the scene sampler (boxes
+at 0.7-2.0 m) by ±Δx and so pushes the model to place a box from where the robot met it.
 """
 from __future__ import annotations
 
@@ -33,7 +40,7 @@ from torchrl.envs.transforms import Transform
 
 from probe.envs.go1 import JOINT_NAMES
 
-__all__ = ["MirrorCorridor", "mirror_joint_map"]
+__all__ = ["MirrorCorridor", "ShiftCorridor", "mirror_joint_map"]
 
 _MIRROR_LEG = {"FR": "FL", "FL": "FR", "RR": "RL", "RL": "RR"}
 
@@ -105,3 +112,44 @@ class MirrorCorridor(Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError("MirrorCorridor augments sampled training data (ReplayBuffer(transform=...)), not an env")
+
+
+class ShiftCorridor(Transform):
+    """Translates sampled trajectories along the corridor by Δx ~ U(−max_shift, max_shift) each.
+
+    For ``ReplayBuffer(transform=...)``: ``forward(td)`` takes a batch ``[B, T]`` (or ``[T]``)
+    and adds each trajectory's Δx (m) to the x of every key in ``x_keys`` ((…, 3) planar poses
+    x, y, yaw: the robot's ``pose`` (…, T, 3) and the labels ``("obstacles", "pose")``
+    (…, T, S, 3)), in place. Twists, commands, joints, sizes and flags are unchanged.
+
+    Args:
+        max_shift: half-width of the uniform shift, m (0: identity).
+        x_keys: keys of planar poses whose x is shifted.
+    """
+
+    def __init__(self, max_shift: float = 0.5, *, x_keys: Sequence[NestedKey] = ("pose", ("obstacles", "pose"))) -> None:
+        if not max_shift >= 0.0:
+            raise ValueError(f"ShiftCorridor: max_shift must be >= 0 (m), got {max_shift}")
+        super().__init__(in_keys=[], out_keys=[])
+        self.max_shift = float(max_shift)
+        self.x_keys = list(x_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        if len(batch) not in (1, 2):
+            raise ValueError(f"ShiftCorridor expects a batch [B, T] or [T], got {list(batch)}")
+        if self.max_shift == 0.0:
+            return tensordict
+        n = batch[0] if len(batch) == 2 else 1
+        dx = (2.0 * torch.rand(n) - 1.0) * self.max_shift  # (B,), m
+        keys = tensordict.keys(include_nested=True)
+        for key in self.x_keys:
+            if key in keys:
+                v = tensordict.get(key)
+                v = v if len(batch) == 2 else v.unsqueeze(0)
+                # (B, T, [S,] 3): Δx broadcast over time (and slots), added to coordinate 0 only.
+                v[..., 0] += dx.to(v.dtype).view(n, *([1] * (v.dim() - 2)))
+        return tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("ShiftCorridor augments sampled training data (ReplayBuffer(transform=...)), not an env")

@@ -1,4 +1,5 @@
-"""MirrorCorridor: the joint map by hand, the reflection of every key, and against the physics."""
+"""MirrorCorridor: the joint map by hand, the reflection of every key, and against the physics.
+ShiftCorridor: one shift per trajectory, on x alone, robot and boxes together."""
 import numpy as np
 import pytest
 import torch
@@ -6,7 +7,7 @@ from dm_control import composer
 from tensordict import TensorDict
 
 from probe.data import TrajectoryDataset
-from probe.data.augment import MirrorCorridor, mirror_joint_map
+from probe.data.augment import MirrorCorridor, ShiftCorridor, mirror_joint_map
 from probe.envs.go1 import DEFAULT_JOINT_POS
 from probe.envs.tasks import DomainRandomization, Locomotion
 
@@ -57,6 +58,37 @@ def test_each_trajectory_flips_alone_and_errors():
     assert (td["joint_pos"][flipped, :, 0] == -3).all() and (td["joint_pos"][~flipped, :, 0] == 0).all()
     with pytest.raises(ValueError, match="prob must lie in"):
         MirrorCorridor(prob=1.5)
+
+
+def test_shift_moves_x_of_robot_and_boxes_together():
+    torch.manual_seed(0)
+    td = _batch(B=64, T=3)
+    ShiftCorridor(max_shift=0.5)(td)
+    ref = _batch(B=64, T=3)
+    dx = td["pose"][:, :, 0] - 1.0  # (B, T)
+    # One shift per trajectory, the same at every step, within ±0.5 m, and not all alike.
+    assert torch.allclose(dx, dx[:, :1].expand(-1, 3))
+    assert float(dx.abs().max()) <= 0.5 and float(dx.std()) > 0.1
+    # Boxes move with the robot: box x − robot x stays 2.0 − 1.0 in every slot and step.
+    rel = td["obstacles", "pose"][..., 0] - td["pose"][..., 0][..., None]
+    assert torch.allclose(rel, torch.ones_like(rel), atol=1e-6)
+    # Nothing but x changes.
+    assert torch.equal(td["pose"][..., 1:], ref["pose"][..., 1:])
+    assert torch.equal(td["obstacles", "pose"][..., 1:], ref["obstacles", "pose"][..., 1:])
+    for key in ("joint_pos", "joint_vel", "joint_torque", "command", ("obstacles", "size")):
+        assert torch.equal(td[key], ref[key])
+
+
+def test_shift_zero_is_identity_one_trajectory_and_errors():
+    td = _batch()
+    ShiftCorridor(max_shift=0.0)(td)
+    assert (td == _batch()).all()
+    one = _batch(B=1)[0]  # [T]
+    ShiftCorridor(max_shift=0.3)(one)
+    assert float((one["pose"][:, 0] - 1.0).abs().max()) <= 0.3
+    assert torch.allclose(one["obstacles", "pose"][..., 0] - one["pose"][:, None, 0], torch.ones(3, 3))
+    with pytest.raises(ValueError, match="max_shift must be >= 0"):
+        ShiftCorridor(max_shift=-0.1)
 
 
 def test_as_a_replay_buffer_transform():

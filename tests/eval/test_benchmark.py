@@ -1,5 +1,6 @@
 """The benchmark: scoring by hand, seed keys, controllers, and short end-to-end runs of the
 eval_benchmark and ablation recipes (scripted controller, untrained tiny ORMs, no training)."""
+import dataclasses
 import json
 import math
 
@@ -216,6 +217,25 @@ def test_eval_benchmark_recipe_writes_tables_and_figures(tmp_path, capsys):
     assert (out / "figures" / "easy_0000_baseline.png").is_file()
     assert (out / "figures" / "easy_0000_baseline.gif").is_file()
     assert "Non-learned baseline" in capsys.readouterr().out
+
+
+def test_compare_orms_score_on_the_same_rollouts(tmp_path):
+    # The same weights under two names, on one set of rollouts: identical records, one table each.
+    ckpt = _tiny_orm(tmp_path / "tiny.pt")
+    cfg = eval_benchmark.Config(output_dir=str(tmp_path / "run"), controller="scripted", orm_checkpoint=ckpt,
+                                compare_orms={"again": ckpt}, baseline=False, difficulties=["medium"], n=2,
+                                num_envs=2, time_limit=4.0, keep_episodes=0, figures=False)
+    eval_benchmark.main(cfg)
+    out = tmp_path / "run"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["estimator"] == "orm" and list(metrics["estimators"]) == ["orm", "again"]
+    records = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    by_name = {k: [{f: v for f, v in r.items() if f != "estimator"} for r in records if r["estimator"] == k]
+               for k in ("orm", "again")}
+    assert by_name["orm"] and by_name["orm"] == by_name["again"]
+    assert (out / "table_again.md").is_file()
+    with pytest.raises(ValueError, match="compare_orms: the name 'orm'"):
+        eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
 
 @pytest.mark.parametrize("name", ["eval_benchmark_cpu", "eval_benchmark_scripted"])

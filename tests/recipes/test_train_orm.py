@@ -9,7 +9,8 @@ from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
 import recipes.train_orm as train_orm
-from recipes.train_orm import Config, main, make_lr_scheduler, mode_weights, validate, warn_slow_autocast
+from recipes.train_orm import (Config, main, make_lr_scheduler, mode_weights, train_transform, validate,
+                               warn_slow_autocast)
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
 TINY = ORMConfig(input_set="D", d_model=16, n_layers=1, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=3)
@@ -39,7 +40,7 @@ def test_two_dataset_dirs_train_as_one(tmp_path):
     # The fixture twice: twice the trajectories, in one split, with length-grouped, mirrored batches.
     out = str(tmp_path / "orm")
     cfg = Config(output_dir=out, dataset_dir=[FIXTURE, FIXTURE], selection="all", val_fraction=0.3, orm=TINY,
-                 epochs=1, batch_size=2, steps_per_epoch=0, torch_threads=1, length_grouping=2, mirror_prob=0.5)
+                 epochs=1, batch_size=2, steps_per_epoch=0, torch_threads=1, length_grouping=2, mirror_prob=0.5, shift_x=0.3)
     main(cfg)
     meta = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]
     n = len(TrajectoryDataset(FIXTURE))
@@ -48,6 +49,22 @@ def test_two_dataset_dirs_train_as_one(tmp_path):
     assert meta["dataset_dir"] == [FIXTURE, FIXTURE] and len(meta["dataset_manifest_sha256"]) == 16
     with pytest.raises(ValueError, match="dataset_dir: name at least one"):
         main(Config(output_dir=str(tmp_path / "x"), dataset_dir=[], orm=TINY))
+
+
+def test_train_transform_composes_mirror_then_shift():
+    assert train_transform(Config()) is None
+    both = train_transform(Config(mirror_prob=1.0, shift_x=0.4))
+    assert [type(t).__name__ for t in both] == ["MirrorCorridor", "ShiftCorridor"]
+    assert both[1].max_shift == 0.4
+    ds = TrajectoryDataset(FIXTURE)
+    torch.manual_seed(1)
+    plain = ds.replay_buffer(batch_size=4).sample()
+    torch.manual_seed(1)
+    moved = ds.replay_buffer(batch_size=4, transform=train_transform(Config(shift_x=0.4))).sample()
+    dx = moved["pose"][..., 0] - plain["pose"][..., 0]  # (B, T): one shift per trajectory
+    assert torch.allclose(dx, dx[:, :1].expand_as(dx), atol=1e-6) and float(dx.abs().max()) <= 0.4
+    assert torch.allclose(moved["obstacles", "pose"][..., 0] - plain["obstacles", "pose"][..., 0],
+                          dx[..., None].expand(-1, -1, moved["obstacles", "pose"].shape[-2]), atol=1e-6)
 
 
 def test_whole_split_validation_weights_every_trajectory_alike():
