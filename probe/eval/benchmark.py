@@ -54,6 +54,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
+from probe.data.augment import mirror_joint_map
 from probe.envs.factory import EnvConfig, build_env
 from probe.envs.labels import contact_windows
 from probe.envs.scenes import DIFFICULTIES
@@ -123,6 +124,9 @@ class BenchmarkConfig:
     domain_randomization: bool = True
     scripted_speed: float = 0.3
     orm_precision: Literal["fp32", "bf16", "int8", "auto"] = "fp32"  # StreamingORM's; timing records the resolved one
+    # Mirror test-time averaging (probe.orm.MirrorAveragedStream): every ORM also reads each scene
+    # reflected about the corridor's centre line and the two answers are averaged; twice the ORM cost.
+    orm_mirror_average: bool = False
     keep_episodes: int = 2
     torch_threads: int = 1
 
@@ -242,10 +246,15 @@ class _Estimator:
 
 
 class _ORMEstimator(_Estimator):
-    def __init__(self, orm, batch_size: int, precision: str):
-        from probe.orm import StreamingORM
+    def __init__(self, orm, batch_size: int, precision: str, mirror_average: bool = False):
+        from probe.orm import MirrorAveragedStream, StreamingORM
 
-        self.stream = StreamingORM(orm.eval(), batch_size=batch_size, precision=precision, reset_key=None)
+        if mirror_average:
+            index, sign = mirror_joint_map()
+            self.stream = MirrorAveragedStream(orm.eval(), batch_size, joint_index=index, joint_sign=sign,
+                                               precision=precision, reset_key=None)
+        else:
+            self.stream = StreamingORM(orm.eval(), batch_size=batch_size, precision=precision, reset_key=None)
         self.channels = orm.config.channels  # env keys carry the channel names (torchrl_env.py)
         self.n_slots = orm.config.n_slots
 
@@ -381,7 +390,8 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     task, S = probe_env.task, probe_env.n_slots
     nav_dt = float(env.dt) if hasattr(env, "dt") else float(env.base_env.dt)
     T_max = int(math.ceil(cfg.time_limit / nav_dt - 1e-6))
-    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision) for name, orm in orms.items()}
+    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision, cfg.orm_mirror_average)
+                                             for name, orm in orms.items()}
     if cfg.baseline:
         bcfg = BaselineConfig.from_scene_config(task.scene_config, dt=nav_dt, n_slots=S)
         estimators["baseline"] = _BaselineEstimator(bcfg, B)

@@ -17,6 +17,7 @@ from .normalization import (
     wrap_normalized_angle,
 )
 from .slots import first_contact_order, order_obstacles_by_first_contact, permute_slots
+from .mirror_average import MirrorAveragedStream
 from .streaming import StreamingORM
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "INPUT_SETS",
     "N_TARGETS",
     "InputNormalizer",
+    "MirrorAveragedStream",
     "ORM",
     "ORMCheckpointError",
     "ORMConfig",
