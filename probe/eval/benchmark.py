@@ -124,9 +124,10 @@ class BenchmarkConfig:
     domain_randomization: bool = True
     scripted_speed: float = 0.3
     orm_precision: Literal["fp32", "bf16", "int8", "auto"] = "fp32"  # StreamingORM's; timing records the resolved one
-    # Mirror test-time averaging (probe.orm.MirrorAveragedStream): every ORM also reads each scene
-    # reflected about the corridor's centre line and the two answers are averaged; twice the ORM cost.
-    orm_mirror_average: bool = False
+    # Estimators (ORM names: "orm", or those passed to evaluate) run with mirror test-time averaging
+    # (probe.orm.MirrorAveragedStream): each scene is also read reflected about the corridor's
+    # centre line and the two answers averaged, at twice the ORM's cost.
+    mirror_average: list[str] = field(default_factory=list)
     keep_episodes: int = 2
     torch_threads: int = 1
 
@@ -374,6 +375,9 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
         raise ValueError(f"difficulties must be a non-empty subset of {DIFFICULTIES}, got {cfg.difficulties}")
     if cfg.n < 1 or cfg.num_envs < 1:
         raise ValueError(f"n and num_envs must be >= 1, got n={cfg.n}, num_envs={cfg.num_envs}")
+    unknown = sorted(set(cfg.mirror_average) - set(orms))
+    if unknown:
+        raise ValueError(f"mirror_average names {unknown}, which are not ORMs of this run ({sorted(orms)})")
     loaded = _load_orms(orms)
     names = list(loaded) + (["baseline"] if cfg.baseline else [])
     result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
@@ -390,8 +394,8 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     task, S = probe_env.task, probe_env.n_slots
     nav_dt = float(env.dt) if hasattr(env, "dt") else float(env.base_env.dt)
     T_max = int(math.ceil(cfg.time_limit / nav_dt - 1e-6))
-    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision, cfg.orm_mirror_average)
-                                             for name, orm in orms.items()}
+    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision, name in cfg.mirror_average)
+                                         for name, orm in orms.items()}
     if cfg.baseline:
         bcfg = BaselineConfig.from_scene_config(task.scene_config, dt=nav_dt, n_slots=S)
         estimators["baseline"] = _BaselineEstimator(bcfg, B)

@@ -5,10 +5,10 @@
 # output_dir=data/collect_cpu_seed2 curation.targets.multi_static=0 (stopped at the time budget,
 # then curated with n_trajectories=<collected>). The validation split is of that collection too,
 # so `validation_init` in the manifest is the stage-3 model on unseen trajectories.
-# Outcome (session 8, 4 epochs in 23 min, float32 on an AVX2 host): validation IoU at t_final
-# 0.415 -> 0.416 (971 obstacles; loss 1.720 -> 1.681), within noise, so it was NOT shipped: the
-# shipped ORM is still stage 3. lr=4e-5 lr_min=5e-6 epochs=5 (30 min) gave 0.418. A longer run
-# (stage 3 needed 14 epochs) is the next thing to try.
+# Outcome (session 8, float32 on an AVX2 host), validation IoU at t_final (971 obstacles) from
+# the stage-3 model's 0.415: these settings (5 epochs, 30 min) 0.418, loss 1.720 -> 1.682; a
+# first run at lr=1.2e-4 lr_min=1e-5 lr_warmup_steps=200 epochs=4 (23 min) 0.416, after a deeper
+# dip (0.390 after epoch 1). Neither was shipped on its own; stage 5 starts from this one.
 # Why fresh data alone: stage 3's gain came from data (+2.4x trajectories), its training loss
 # was still well below the validation loss, and the earlier collections are what stage 3
 # already fitted.
@@ -37,13 +37,13 @@ length_grouping: 16
 mirror_prob: 0.5
 # Sized to the wall budget (~0.08 s per trajectory and epoch on 2 AVX2 cores, float32): the cosine schedule
 # reaches lr_min before max_wall_minutes (a safety stop) would cut it.
-epochs: 4
+epochs: 5
 batch_size: 8
 max_len: 1500
-lr: 0.00012
+lr: 0.00004
 lr_schedule: cosine
-lr_min: 0.00001
-lr_warmup_steps: 200
-max_wall_minutes: 34.0
+lr_min: 0.000005
+lr_warmup_steps: 100
+max_wall_minutes: 30.0
 torch_threads: 2
 resume: false

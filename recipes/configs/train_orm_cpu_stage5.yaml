@@ -1,19 +1,19 @@
-# probe run train_orm --config train_orm_cpu_stage5 ship_dir=probe/checkpoints/orm  (after train_orm_cpu_stage3)
-# Stage 5 of the CPU ORM: fine-tunes the stage-3 model (init_from; copy the stage-3 ship,
-# probe/checkpoints/orm/orm.pt, there if outputs/ is gone) on two fresh collections that stage 3
-# never saw, trained on as one:
+# probe run train_orm --config train_orm_cpu_stage5 ship_dir=probe/checkpoints/orm  (after train_orm_cpu_stage4)
+# Stage 5 of the CPU ORM: fine-tunes the stage-4 model (init_from; stage 4 fine-tuned stage 3 on
+# the training split of the seed-2 collection) on two fresh collections that stage 3 never saw,
+# trained on as one:
 #   probe run collect --config collect_cpu seed=2 output_dir=data/collect_cpu_seed2 curation.targets.multi_static=0
 #   probe run collect --config collect_cpu seed=3 output_dir=data/collect_cpu_seed3 curation.targets.multi_static=0
-# (each stopped at the time budget, then curated with n_trajectories=<collected>). The validation
-# split is of those collections, so `validation_init` in the manifest is the stage-3 model on
-# trajectories it never saw.
-# Against stage 4 (seed 2 alone, 4-5 epochs, +0.001 / +0.003 IoU): about twice the fresh data, the
-# lower peak rate that dipped less, and trajectories shifted along the corridor (shift_x).
+# (each stopped at the time budget, then curated with n_trajectories=<collected>). The split is
+# by scene seed, so the seed-2 validation trajectories stay out of training here as in stage 4,
+# and `validation_init` in the manifest is the stage-4 model on trajectories it never saw.
+# Against stage 4 (seed 2 alone, 5 epochs, +0.003 IoU): about twice the data, and trajectories
+# shifted along the corridor (shift_x).
 output_dir: outputs/train_orm_cpu_stage5
 seed: 0
 dataset_dir: [data/collect_cpu_seed2, data/collect_cpu_seed3]
 selection: curated
-init_from: outputs/train_orm_cpu_stage3/orm.pt
+init_from: outputs/train_orm_cpu_stage4/orm.pt
 orm:
   input_set: D
   d_model: 128
@@ -37,13 +37,13 @@ mirror_prob: 0.5
 shift_x: 0.3
 # Sized to the wall budget (~0.07 s per trajectory and epoch on 2 AVX2 cores, float32): the cosine
 # schedule reaches lr_min before max_wall_minutes (a safety stop) would cut it.
-epochs: 5
+epochs: 4
 batch_size: 8
 max_len: 1500
 lr: 0.00006
 lr_schedule: cosine
 lr_min: 0.000005
 lr_warmup_steps: 100
-max_wall_minutes: 62.0
+max_wall_minutes: 52.0
 torch_threads: 2
 resume: false

@@ -236,11 +236,13 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
     assert (out / "table_again.md").is_file()
     # Mirror averaging changes the answers but not the rollouts: the same obstacles are scored.
     mirrored = eval_benchmark.Config(**{**dataclasses.asdict(cfg), "output_dir": str(tmp_path / "mir"),
-                                        "compare_orms": {}, "orm_mirror_average": True})
+                                        "compare_orms": {}, "mirror_average": ["orm"]})
     eval_benchmark.main(mirrored)
     rec_m = [json.loads(line) for line in (tmp_path / "mir" / "records.jsonl").read_text().splitlines()]
     assert [(r["obstacle"], r["t_final"]) for r in rec_m] == [(r["obstacle"], r["t_final"]) for r in by_name["orm"]]
     assert [r["y"] for r in rec_m] != [r["y"] for r in by_name["orm"]]
+    with pytest.raises(ValueError, match=r"mirror_average names \['other'\]"):
+        eval_benchmark.main(dataclasses.replace(cfg, mirror_average=["other"]))
     with pytest.raises(ValueError, match="compare_orms: the name 'orm'"):
         eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
