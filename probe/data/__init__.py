@@ -26,7 +26,8 @@ from probe.data.storage import (DatasetError, DatasetWriter, ShardedFrameStorage
 
 __all__ = [
     "CONTACT_MODES", "ControllerMixture", "DatasetError", "DatasetWriter", "EpisodePlan", "EpisodeSpec",
-    "MirrorCorridor", "PolicyConfig", "ScriptedNavParams", "ScriptedNavigator", "ShardedFrameStorage", "ShiftCorridor", "TrajectoryDataset",
+    "MirrorCorridor", "PolicyConfig", "ScriptedNavParams", "ScriptedNavigator", "ShardedFrameStorage", "ShiftCorridor",
+    "TrajectoryDataset",
     "TrajectoryRecorder", "TrajectorySampler", "balance", "contact_mode", "curation_report", "episode_from_seed",
     "format_report", "frame_spec", "make_controller", "make_scripted_controller", "mirror_joint_map", "read_manifest",
     "register_controller", "registered_controllers", "scene_seeds", "split_by_seed",
