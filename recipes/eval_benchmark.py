@@ -16,11 +16,13 @@ ours ± CI with the paper's figure in parentheses), ``table.csv`` and ``table_<e
 ``episodes/`` (the first ``keep_episodes`` scenes of each difficulty, whole) and ``figures/``
 (a reconstruction figure per kept episode, and ``animations`` GIFs with the MuJoCo render).
 ``compare_orms`` scores more ORMs on the same rollouts: their rows join ``table.md``, with their
-own ``table_<name>.md/.csv`` and records.
+own ``table_<name>.md/.csv`` and records. ``partial/<difficulty>.json`` holds each finished
+difficulty; after a kill, the same command with ``resume=true`` goes on from the first unfinished one.
 """
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +45,9 @@ class Config(BenchmarkConfig):
     # More ORMs scored on the very same rollouts beside ``orm_checkpoint`` (estimator name →
     # checkpoint): a candidate against the shipped model without the noise of other scenes.
     compare_orms: dict[str, str] = dataclasses.field(default_factory=dict)
+    # Each finished difficulty is kept in output_dir/partial/; resume: true takes those whose
+    # config and checkpoints (by content) are this run's instead of running them again.
+    resume: bool = False
 
 
 def make_figures(episode_paths, out_dir, *, estimator: str, animations: int, stride: int) -> list[Path]:
@@ -69,7 +74,11 @@ def main(cfg: Config) -> None:
     if "orm" in cfg.compare_orms:
         raise ValueError("compare_orms: the name 'orm' is orm_checkpoint's; pick another")
     orms = ({"orm": cfg.orm_checkpoint} if cfg.orm_checkpoint else {}) | dict(cfg.compare_orms)
-    result = evaluate(bench, orms, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None)
+    partial = out / "partial"
+    if not cfg.resume and partial.is_dir():
+        shutil.rmtree(partial)
+    result = evaluate(bench, orms, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None,
+                      state_dir=partial)
     main_estimator = result.estimators[0]
     extra = {"config": dataclasses.asdict(cfg),
              "seeds": {"scene_key": f"RandomState([{EVAL_SCENE_TAG:#x}, {cfg.seed}, difficulty index, scene index])",

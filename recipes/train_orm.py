@@ -93,6 +93,9 @@ class Config:
     # An ORM checkpoint (orm.pt) whose weights start the run (fine-tuning on more data, say);
     # its config must match `orm`. Ignored when resuming, which restores the run's own weights.
     init_from: str = ""
+    # init_from may have fewer blocks than orm.n_layers: the extra ones are appended as the
+    # identity, so the deeper model starts out computing what the checkpoint did.
+    init_deepen: bool = False
     grad_clip: float = 1.0
     # Validation batches sampled per epoch; 0: the whole validation split once, in order of length
     # (deterministic, so epochs and runs compare exactly).
@@ -231,7 +234,7 @@ def main(cfg: Config) -> None:
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     if cfg.init_from:
-        orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm).state_dict())
+        orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen).state_dict())
     loss_fn = ORMLoss(orm, **asdict(cfg.loss))
     optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)

@@ -54,6 +54,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
+from probe.checkpoint import atomic_write_json
 from probe.data.augment import mirror_joint_map
 from probe.envs.factory import EnvConfig, build_env
 from probe.envs.labels import contact_windows
@@ -353,8 +354,62 @@ def _load_orms(orms: Mapping[str, str]) -> dict:
     return {name: load_orm_checkpoint(path) for name, path in orms.items()}
 
 
+def run_fingerprint(cfg: BenchmarkConfig, orms: Mapping[str, str]) -> dict:
+    """What fixes a difficulty's results: the config (less threads) and every checkpoint by content."""
+    from dataclasses import asdict
+
+    from probe.checkpoint import file_sha256
+
+    conf = {k: v for k, v in asdict(cfg).items() if k not in ("nthread", "torch_threads")}
+    paths = dict(orms) | ({"loc": cfg.loc_checkpoint} | {f"nav{i}": p for i, p in enumerate(cfg.nav_checkpoints)}
+                          if cfg.controller == "policy" else {})
+    return {"config": conf, "sha256": {k: file_sha256(p) for k, p in paths.items()}}
+
+
+def _part_path(state_dir: Path, difficulty: str) -> Path:
+    return Path(state_dir) / f"{difficulty}.json"
+
+
+def _load_part(path: Path, fingerprint: dict, names: list[str]) -> BenchmarkResult | None:
+    """A finished difficulty saved by an earlier run of the same benchmark, else None."""
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: unreadable partial benchmark result ({err}); delete it to rerun that difficulty") from err
+    if saved.get("fingerprint") != _json_round_trip(fingerprint) or saved.get("estimators") != names:
+        return None
+    return BenchmarkResult(names, saved["records"], saved["scenes"], saved["unassigned"], saved["timing"],
+                           saved["episodes"])
+
+
+def _builtin(o):
+    """``json.dumps`` default: NumPy scalars and arrays as Python (NaN kept, unlike :func:`json_ready`)."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def _json_round_trip(o):
+    return json.loads(json.dumps(o, default=_builtin))
+
+
+def _merge(into: BenchmarkResult, part: BenchmarkResult) -> None:
+    for k in into.estimators:
+        into.records[k].extend(part.records[k])
+        into.unassigned[k] += part.unassigned[k]
+    into.scenes.extend(part.scenes)
+    into.timing.update(part.timing)
+    into.episodes.extend(part.episodes)
+
+
 def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, episode_dir: str | Path | None = None,
-             log: Callable[[str], None] | None = print) -> BenchmarkResult:
+             state_dir: str | Path | None = None, log: Callable[[str], None] | None = print) -> BenchmarkResult:
     """Runs the benchmark of ``cfg``.
 
     Args:
@@ -362,6 +417,11 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
             if that is ""). The baseline joins as ``"baseline"`` when ``cfg.baseline``.
         episode_dir: where the first ``cfg.keep_episodes`` scenes of each difficulty are saved
             (``<difficulty>_<i>.npz`` :class:`~probe.eval.figures.EpisodeRecord` + the scene's compiled model ``.mjb``); None saves nothing.
+        state_dir: each finished difficulty is written there (``<difficulty>.json``, atomically) and
+            a later call with the same :func:`run_fingerprint` takes it from there instead of
+            running it again, so a killed run resumes at its first unfinished difficulty. Every
+            difficulty's result goes through that JSON, resumed or not, so both give the same
+            numbers. None: nothing kept.
         log: progress lines (None: silent).
     """
     if orms is None:
@@ -381,8 +441,26 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
     loaded = _load_orms(orms)
     names = list(loaded) + (["baseline"] if cfg.baseline else [])
     result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
+    fingerprint = run_fingerprint(cfg, orms) if state_dir is not None else None
     for difficulty in cfg.difficulties:
-        _run_difficulty(cfg, difficulty, loaded, result, episode_dir, log)
+        part = None
+        if state_dir is not None:
+            part = _load_part(_part_path(state_dir, difficulty), fingerprint, names)
+            if part is not None and log is not None:
+                log(f"{difficulty}: resumed from {_part_path(state_dir, difficulty)}")
+        if part is None:
+            part = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
+            _run_difficulty(cfg, difficulty, loaded, part, episode_dir, log)
+            if state_dir is not None:
+                # Through JSON and back, so that a fresh difficulty and a resumed one are the same data.
+                # NaN stays NaN here (json_ready would make it None), as the records hold it.
+                saved = _json_round_trip(
+                    {"fingerprint": fingerprint, "estimators": names, "records": part.records, "scenes": part.scenes,
+                     "unassigned": part.unassigned, "timing": part.timing, "episodes": part.episodes})
+                atomic_write_json(str(_part_path(state_dir, difficulty)), saved, default=_builtin)
+                part = BenchmarkResult(names, saved["records"], saved["scenes"], saved["unassigned"],
+                                       saved["timing"], saved["episodes"])
+        _merge(result, part)
     return result
 
 
@@ -587,7 +665,7 @@ def write_result(result: BenchmarkResult, output_dir: str | Path, *, main: str |
     main = main or result.estimators[0]
     metrics = summarise_result(result, main)
     metrics.update(extra or {})
-    (out / "metrics.json").write_text(json.dumps(json_ready(metrics), indent=2) + "\n", encoding="utf-8")
+    atomic_write_json(str(out / "metrics.json"), json_ready(metrics))
     sections = []
     for name in result.estimators:
         summary = summarise(result.records[name])

@@ -94,6 +94,7 @@ def load_orm_checkpoint(
     config: ORMConfig | None = None,
     *,
     map_location: str | torch.device = "cpu",
+    deepen: bool = False,
 ) -> ORM:
     """Builds an :class:`ORM` from ``path``.
 
@@ -103,6 +104,9 @@ def load_orm_checkpoint(
             :class:`ORMCheckpointError` names the file and the first mismatched field. The
             module is built with ``config`` (so its dropout/autocast apply). None: use the
             file's config.
+        deepen: ``config.n_layers`` may exceed the file's; its blocks fill the first layers
+            and the rest are appended as the identity (:meth:`ORMBlock.zero_residual_`), so
+            the deeper net computes exactly what the file's did (warm-starting a larger model).
     Returns:
         the ORM (in train mode, as after construction), with the saved keys.
     """
@@ -110,17 +114,33 @@ def load_orm_checkpoint(
     saved: ORMConfig = payload["config"]
     if payload.get("input_set") != saved.input_set:
         raise ORMCheckpointError(f"{path}: field 'input_set' = {payload.get('input_set')!r} disagrees with its config's {saved.input_set!r}")
-    if config is not None:
-        diffs = saved.mismatches(config)
-        if diffs:
-            name, have, want = diffs[0]
-            more = f" (and {len(diffs) - 1} more: {[d[0] for d in diffs[1:]]})" if len(diffs) > 1 else ""
-            raise ORMCheckpointError(f"{path}: checkpoint field {name!r} = {have!r} does not match the config's {want!r}{more}")
+    if deepen and config is None:
+        raise ValueError("load_orm_checkpoint(deepen=True) needs the target config (its n_layers)")
+    if deepen:
+        if saved.n_layers > config.n_layers:
+            raise ORMCheckpointError(f"{path}: checkpoint field 'n_layers' = {saved.n_layers} exceeds the config's "
+                                     f"{config.n_layers}; deepen only adds blocks")
+        diffs = [d for d in saved.mismatches(config) if d[0] != "n_layers"]
+    else:
+        diffs = saved.mismatches(config) if config is not None else []
+    if diffs:
+        name, have, want = diffs[0]
+        more = f" (and {len(diffs) - 1} more: {[d[0] for d in diffs[1:]]})" if len(diffs) > 1 else ""
+        raise ORMCheckpointError(f"{path}: checkpoint field {name!r} = {have!r} does not match the config's {want!r}{more}")
     cfg = config if config is not None else saved
     out_keys = payload.get("out_keys")
     orm = ORM(cfg, in_keys=_keys_from_lists(payload["in_keys"]), out_keys=_keys_from_lists(out_keys) if out_keys else None)
     try:
-        orm.module.load_state_dict(payload["state_dict"], strict=True)
+        if deepen:
+            missing, unexpected = orm.module.load_state_dict(payload["state_dict"], strict=False)
+            added = {f"blocks.{i}." for i in range(saved.n_layers, cfg.n_layers)}
+            stray = [k for k in missing if not any(k.startswith(a) for a in added)]
+            if stray or unexpected:
+                raise RuntimeError(f"missing {stray}, unexpected {unexpected}")
+            for blk in orm.module.blocks[saved.n_layers:]:
+                blk.zero_residual_()
+        else:
+            orm.module.load_state_dict(payload["state_dict"], strict=True)
     except RuntimeError as err:
         raise ORMCheckpointError(f"{path}: weights do not fit the config: {err}") from err
     return orm.to(map_location)

@@ -76,6 +76,19 @@ class ORMBlock(nn.Module):
         self.fc1 = nn.Linear(d, config.d_ff)
         self.fc2 = nn.Linear(config.d_ff, d)
 
+    def zero_residual_(self) -> "ORMBlock":
+        """Zeroes both residual branches' output projections (``proj``, ``fc2``), in place.
+
+        The block then maps x → x exactly, while its parameters still receive gradients
+        (through ``proj``/``fc2`` first): appending such blocks to a trained net deepens it
+        without changing what it computes (how :func:`~probe.orm.load_orm_checkpoint` deepens).
+        """
+        with torch.no_grad():
+            for lin in (self.proj, self.fc2):
+                lin.weight.zero_()
+                lin.bias.zero_()
+        return self
+
     def forward(
         self, x: torch.Tensor, cis: torch.Tensor, attn_mask: torch.Tensor | None, kv_out: list | None = None
     ) -> torch.Tensor:

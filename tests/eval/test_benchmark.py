@@ -247,6 +247,38 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
         eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
 
+def test_a_killed_run_resumes_at_its_first_unfinished_difficulty(tmp_path, monkeypatch):
+    import probe.eval.benchmark as bm
+
+    ckpt = _tiny_orm(tmp_path / "tiny.pt")
+    cfg = eval_benchmark.Config(output_dir=str(tmp_path / "run"), controller="scripted", orm_checkpoint=ckpt,
+                                difficulties=["easy", "medium"], n=2, num_envs=2, time_limit=1.2, keep_episodes=0,
+                                figures=False)
+    eval_benchmark.main(cfg)
+    out = tmp_path / "run"
+    first = json.loads((out / "metrics.json").read_text())
+    records = (out / "records.jsonl").read_text()
+    assert sorted(p.name for p in (out / "partial").iterdir()) == ["easy.json", "medium.json"]
+    (out / "partial" / "medium.json").unlink()  # as if killed during medium
+
+    ran = []
+    run = bm._run_difficulty
+    monkeypatch.setattr(bm, "_run_difficulty", lambda c, d, *a: (ran.append(d), run(c, d, *a)))
+    eval_benchmark.main(dataclasses.replace(cfg, resume=True))
+    assert ran == ["medium"]
+    again = json.loads((out / "metrics.json").read_text())
+    assert again["table"] == first["table"] and again["baseline_table"] == first["baseline_table"]
+    assert (out / "records.jsonl").read_text() == records
+    # Another scene seed is another benchmark: nothing is taken from the files.
+    ran.clear()
+    eval_benchmark.main(dataclasses.replace(cfg, resume=True, seed=cfg.seed + 1))
+    assert ran == ["easy", "medium"]
+    # Without resume the files are cleared first and everything runs.
+    ran.clear()
+    eval_benchmark.main(cfg)
+    assert ran == ["easy", "medium"]
+
+
 @pytest.mark.parametrize("name", ["eval_benchmark_cpu", "eval_benchmark_scripted"])
 def test_shipped_eval_benchmark_configs_load(name):
     from recipes._registry import CONFIG_DIR

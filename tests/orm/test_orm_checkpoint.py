@@ -57,6 +57,34 @@ def test_mismatch_names_file_and_field(saved, tiny_config, overrides, field):
     assert isinstance(err.value, ValueError)
 
 
+def test_deepen_appends_identity_blocks(saved, tiny_config):
+    orm, path = saved
+    deep = load_orm_checkpoint(path, tiny_config(input_set="C", n_layers=4), deepen=True)
+    assert len(deep.module.blocks) == 4
+    new = deep.module.blocks[2]
+    assert torch.count_nonzero(new.proj.weight) == 0 and torch.count_nonzero(new.fc2.bias) == 0
+    assert torch.count_nonzero(new.qkv.weight) > 0  # the rest keeps its fresh initialisation
+    td = TensorDict({"joint_pos": torch.randn(2, 20, 12), "joint_vel": torch.randn(2, 20, 12),
+                     "obs": {"tau": torch.randn(2, 20, 12)}}, [2, 20])  # T > context: banded mask too
+    with torch.no_grad():
+        a, b = orm.eval()(td.clone()), deep.eval()(td.clone())
+    for key in orm.out_keys:
+        assert torch.equal(a[key], b[key])
+    # It trains: the zeroed projections get gradients at once.
+    deep.train()
+    out = deep(td.clone())
+    out["orm", "pose"].square().sum().backward()
+    assert new.proj.weight.grad.abs().sum() > 0 and new.fc2.weight.grad.abs().sum() > 0
+
+
+def test_deepen_only_adds_blocks(saved, tiny_config):
+    _, path = saved
+    with pytest.raises(ORMCheckpointError, match="'n_layers' = 2 exceeds the config's 1"):
+        load_orm_checkpoint(path, tiny_config(input_set="C", n_layers=1), deepen=True)
+    with pytest.raises(ORMCheckpointError, match="'d_model'"):
+        load_orm_checkpoint(path, tiny_config(input_set="C", n_layers=3, d_model=64), deepen=True)
+
+
 def test_not_a_checkpoint(tmp_path):
     bad = tmp_path / "x.pt"
     torch.save({"weights": torch.zeros(2)}, bad)
