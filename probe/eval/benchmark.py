@@ -85,6 +85,7 @@ __all__ = [
     "build_benchmark_env",
     "score_episode",
     "evaluate",
+    "run_fingerprint",
     "summarise_result",
     "write_result",
     "json_ready",
