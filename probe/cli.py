@@ -371,6 +371,8 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-dir", metavar="DIR", help="advanced: " + _CHECKPOINT_DIR_HELP)
     p.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--mirror-average", action="store_true",
+                   help="stream the ORM as Table I does: the scene and its mirror image, averaged")
     p.set_defaults(handler=cmd_demo)
 
 
@@ -381,7 +383,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     try:
         run_demo(seed=args.seed, difficulty=args.difficulty, output_dir=args.output_dir,
                  checkpoint_dir=args.checkpoint_dir, max_seconds=args.max_seconds,
-                 progress=not args.no_progress, animation=not args.no_animation)
+                 progress=not args.no_progress, animation=not args.no_animation,
+                 mirror_average=args.mirror_average)
     except (DemoError, ReconstructError) as e:
         raise ConfigError(str(e)) from None
     return 0

@@ -80,6 +80,21 @@ def test_offline_reconstruction_of_the_demo_episode_matches_the_online_estimates
     np.testing.assert_allclose(offline, online, atol=2e-5, rtol=1e-5)
 
 
+def test_mirror_averaged_demo_changes_the_estimates_not_the_episode(demo_run, checkpoints, tmp_path):
+    from probe.eval.figures import EpisodeRecord
+
+    out, _ = demo_run
+    mir = tmp_path / "mirror"
+    assert cli.main(["demo", "--seed", "1", "--checkpoint-dir", str(checkpoints), "--max-seconds", "2",
+                     "--output-dir", str(mir), "--no-progress", "--no-animation", "--mirror-average"]) == 0
+    plain, mirrored = EpisodeRecord.load(out / "episode.npz"), EpisodeRecord.load(mir / "episode.npz")
+    np.testing.assert_array_equal(mirrored.robot_pose, plain.robot_pose)  # the ORM does not drive
+    a, b = plain.predictions["ORM"]["boxes"], mirrored.predictions["ORM"]["boxes"]
+    assert a.shape == b.shape and not np.allclose(a, b)
+    m = json.loads((mir / "metrics.json").read_text())
+    assert m["mirror_average"] is True and json.loads((out / "metrics.json").read_text())["mirror_average"] is False
+
+
 def test_missing_checkpoints_are_named_in_one_line(tmp_path, capsys):
     (tmp_path / "locomotion").mkdir()
     (tmp_path / "locomotion" / "pi_loc.pt").write_bytes(b"x")
