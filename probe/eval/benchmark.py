@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Literal, Mapping, Sequence
 
@@ -54,7 +54,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
-from probe.checkpoint import atomic_write_json
+from probe.checkpoint import atomic_write_json, file_sha256
 from probe.data.augment import mirror_joint_map
 from probe.envs.factory import EnvConfig, build_env
 from probe.envs.labels import contact_windows
@@ -357,10 +357,6 @@ def _load_orms(orms: Mapping[str, str]) -> dict:
 
 def run_fingerprint(cfg: BenchmarkConfig, orms: Mapping[str, str]) -> dict:
     """What fixes a difficulty's results: the config (less threads) and every checkpoint by content."""
-    from dataclasses import asdict
-
-    from probe.checkpoint import file_sha256
-
     conf = {k: v for k, v in asdict(cfg).items() if k not in ("nthread", "torch_threads")}
     paths = dict(orms) | ({"loc": cfg.loc_checkpoint} | {f"nav{i}": p for i, p in enumerate(cfg.nav_checkpoints)}
                           if cfg.controller == "policy" else {})
@@ -381,8 +377,12 @@ def _load_part(path: Path, fingerprint: dict, names: list[str]) -> BenchmarkResu
         raise ValueError(f"{path}: unreadable partial benchmark result ({err}); delete it to rerun that difficulty") from err
     if saved.get("fingerprint") != _json_round_trip(fingerprint) or saved.get("estimators") != names:
         return None
-    return BenchmarkResult(names, saved["records"], saved["scenes"], saved["unassigned"], saved["timing"],
-                           saved["episodes"])
+    return _part_from(saved)
+
+
+def _part_from(saved: dict) -> BenchmarkResult:
+    return BenchmarkResult(saved["estimators"], saved["records"], saved["scenes"], saved["unassigned"],
+                           saved["timing"], saved["episodes"])
 
 
 def _builtin(o):
@@ -458,9 +458,8 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
                 saved = _json_round_trip(
                     {"fingerprint": fingerprint, "estimators": names, "records": part.records, "scenes": part.scenes,
                      "unassigned": part.unassigned, "timing": part.timing, "episodes": part.episodes})
-                atomic_write_json(str(_part_path(state_dir, difficulty)), saved, default=_builtin)
-                part = BenchmarkResult(names, saved["records"], saved["scenes"], saved["unassigned"],
-                                       saved["timing"], saved["episodes"])
+                atomic_write_json(str(_part_path(state_dir, difficulty)), saved)
+                part = _part_from(saved)
         _merge(result, part)
     return result
 

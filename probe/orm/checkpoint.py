@@ -114,9 +114,9 @@ def load_orm_checkpoint(
     saved: ORMConfig = payload["config"]
     if payload.get("input_set") != saved.input_set:
         raise ORMCheckpointError(f"{path}: field 'input_set' = {payload.get('input_set')!r} disagrees with its config's {saved.input_set!r}")
-    if deepen and config is None:
-        raise ValueError("load_orm_checkpoint(deepen=True) needs the target config (its n_layers)")
     if deepen:
+        if config is None:
+            raise ValueError("load_orm_checkpoint(deepen=True) needs the target config (its n_layers)")
         if saved.n_layers > config.n_layers:
             raise ORMCheckpointError(f"{path}: checkpoint field 'n_layers' = {saved.n_layers} exceeds the config's "
                                      f"{config.n_layers}; deepen only adds blocks")
