@@ -6,7 +6,8 @@ Reads the replay buffer written by ``collect`` (whole trajectories from their st
 ``max_len`` steps at 25 Hz), holds out a validation split by scene seed, and minimises the
 paper's masked loss (:class:`probe.orm.ORMLoss`) with Adam and ReduceLROnPlateau on the
 validation loss (the authors' ×0.5 / 5). Each epoch ends with an atomic checkpoint
-(``checkpoint.pt``; ``resume=true`` continues from it) and the model alone in ``orm.pt``;
+(``checkpoint.pt``, also written every ``checkpoint_every_steps`` inside an epoch;
+``resume=true`` continues from it) and the model alone in ``orm.pt``;
 validation metrics (loss terms, rotated IoU and errors at t_final) go to the logger and
 ``metrics.json``. With ``ship_dir`` set the final model and a manifest are written there.
 """
@@ -101,6 +102,10 @@ class Config:
     # (deterministic, so epochs and runs compare exactly).
     val_batches: int = 0
     resume: bool = False
+    # Also checkpoint every this many training steps inside an epoch (0: at epoch ends only), so
+    # that a killed run loses minutes, not an epoch; resume=true then continues mid-epoch and
+    # samples exactly what the uninterrupted run would have.
+    checkpoint_every_steps: int = 0
     torch_threads: int = 2
     ship_dir: str = ""
 
@@ -242,17 +247,24 @@ def main(cfg: Config) -> None:
     sched_per_step = cfg.lr_schedule == "cosine"  # else once per epoch, on the validation loss
     ckpt = os.path.join(cfg.output_dir, "checkpoint.pt")
     arch = {"orm": cfg.orm.to_dict()}
+    if cfg.checkpoint_every_steps < 0:
+        raise ValueError(f"checkpoint_every_steps must be >= 0, got {cfg.checkpoint_every_steps}")
     epoch, step, wall, best, val, val_init = 0, 0, 0.0, float("inf"), {}, None
+    step_in_epoch, epoch_tokens, epoch_s = 0, 0.0, 0.0
     if cfg.resume and os.path.exists(ckpt):
         ck = load_checkpoint(ckpt, "orm_train", arch)
         orm.load_state_dict(ck["state"]["orm"])
         optim.load_state_dict(ck["state"]["optim"])
         sched.load_state_dict(ck["state"]["sched"])
         set_rng_state(ck["state"]["rng"])
+        if "sampler" in ck["state"]:
+            train_rb.sampler.load_state_dict(ck["state"]["sampler"])
         epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
+        step_in_epoch, epoch_tokens, epoch_s = (ck["meta"].get(k, 0) for k in ("step_in_epoch", "epoch_tokens", "epoch_s"))
         val = ck["meta"].get("validation", {})
         val_init = ck["meta"].get("validation_init")
-        print(f"resumed from {ckpt} after epoch {epoch}")
+        where = f", step {step_in_epoch} of epoch {epoch + 1}" if step_in_epoch else ""
+        print(f"resumed from {ckpt} after epoch {epoch}{where}")
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
                 "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_dir": cfg.dataset_dir,
@@ -263,6 +275,12 @@ def main(cfg: Config) -> None:
 
     def past_wall() -> bool:
         return bool(cfg.max_wall_minutes) and time.time() - t0 >= 60.0 * cfg.max_wall_minutes
+
+    def save_train_state(meta: dict) -> None:
+        state = {"orm": orm.state_dict(), "optim": optim.state_dict(), "sched": sched.state_dict(),
+                 "rng": rng_state(), "sampler": train_rb.sampler.state_dict()}
+        save_checkpoint(ckpt, "orm_train", arch, state, {"step": step, "wall_s": time.time() - t0, "best_val": best,
+                                                         "validation": val, **meta, **manifest})
 
     if cfg.init_from and epoch == 0:
         # The starting weights on this run's validation split: the fine-tune's gain, measured on
@@ -276,14 +294,15 @@ def main(cfg: Config) -> None:
     epochs_done = epoch
     # A resumed run whose last epoch already ended past max_wall_minutes trains no further
     # (it still writes metrics and ships): the limit is the run's, not the invocation's.
-    spent = epoch > 0 and past_wall()
+    spent = epoch > 0 and step_in_epoch == 0 and past_wall()
     if spent:
         print(f"max_wall_minutes={cfg.max_wall_minutes} already reached after epoch {epoch}: no further epochs")
     for epoch in range(epoch, epoch if spent else cfg.epochs):
-        bar = tqdm(range(steps_per_epoch), desc=f"train_orm epoch {epoch + 1}/{cfg.epochs}", dynamic_ncols=True)
-        tokens = 0
-        t_epoch = time.time()
-        for _ in bar:
+        bar = tqdm(range(step_in_epoch, steps_per_epoch), initial=step_in_epoch, total=steps_per_epoch,
+                   desc=f"train_orm epoch {epoch + 1}/{cfg.epochs}", dynamic_ncols=True)
+        tokens = epoch_tokens
+        t_epoch = time.time() - epoch_s
+        for i in bar:
             batch = _crop(train_rb.sample(), cfg.max_len)
             out = loss_fn(batch)
             loss = out["loss_contact"] + out["loss_static"] + out["loss_pose"] + out["loss_size"]
@@ -299,6 +318,10 @@ def main(cfg: Config) -> None:
                 loss_value = float(loss.detach())
                 logger.log_scalar("train/loss", loss_value, step=step)
                 bar.set_postfix(loss=f"{loss_value:.4f}")
+            if cfg.checkpoint_every_steps and (i + 1) % cfg.checkpoint_every_steps == 0 and i + 1 < steps_per_epoch:
+                save_train_state({"epoch": epoch, "step_in_epoch": i + 1, "epoch_tokens": float(tokens),
+                                  "epoch_s": time.time() - t_epoch})
+        step_in_epoch, epoch_tokens, epoch_s = 0, 0.0, 0.0
         val = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len)
         if not sched_per_step:
             sched.step(val["loss"])
@@ -309,10 +332,9 @@ def main(cfg: Config) -> None:
         print(f"epoch {epoch + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
         best = min(best, val["loss"])
         epochs_done = epoch + 1
+        save_train_state({"epoch": epochs_done})
         meta = {"epoch": epochs_done, "step": step, "wall_s": time.time() - t0, "best_val": best, "validation": val,
                 **manifest}
-        save_checkpoint(ckpt, "orm_train", arch, {"orm": orm.state_dict(), "optim": optim.state_dict(),
-                                                  "sched": sched.state_dict(), "rng": rng_state()}, meta)
         save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra=meta)
         if past_wall() and epochs_done < cfg.epochs:
             print(f"stopping after epoch {epochs_done} of {cfg.epochs}: max_wall_minutes={cfg.max_wall_minutes} reached")

@@ -483,10 +483,13 @@ class TrajectorySampler(Sampler):
         ...
 
     def state_dict(self) -> dict[str, Any]:
-        return {}
+        """The batches drawn but not yet handed out (``group_by_length``): with the RNG state,
+        what a resumed run needs to sample exactly what the uninterrupted run would have."""
+        queue = torch.stack(self._queue) if self._queue else torch.empty(0, 0, dtype=torch.int64)
+        return {"queue": queue}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        return
+        self._queue = list(state_dict.get("queue", torch.empty(0, 0, dtype=torch.int64)))
 
 
 def split_by_seed(scene_seed, val_fraction: float, seed: int = 0) -> torch.Tensor:

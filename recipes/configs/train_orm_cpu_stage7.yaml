@@ -40,3 +40,5 @@ lr_warmup_steps: 100
 max_wall_minutes: 110.0
 torch_threads: 2
 resume: false
+# A checkpoint every 100 steps (~1.5 min): a kill loses minutes, not a 16-minute epoch.
+checkpoint_every_steps: 100

@@ -236,6 +236,21 @@ def test_sampler_group_by_length():
         TrajectorySampler(start, length, group_by_length=-1)
 
 
+def test_sampler_state_dict_carries_the_undealt_batches():
+    length = torch.arange(1, 9)
+    start = torch.cat([torch.zeros(1, dtype=torch.int64), length.cumsum(0)[:-1]])
+    s = TrajectorySampler(start, length, group_by_length=4)
+    torch.manual_seed(0)
+    s.sample(None, 2)  # draws a pool of 4 batches, hands out 1
+    state = s.state_dict()
+    assert state["queue"].shape == (3, 2)
+    rest = [s.sample(None, 2)[1]["trajectory"] for _ in range(3)]
+    fresh = TrajectorySampler(start, length, group_by_length=4)
+    fresh.load_state_dict(state)
+    assert all(torch.equal(fresh.sample(None, 2)[1]["trajectory"], r) for r in rest)
+    assert TrajectorySampler(start, length).state_dict()["queue"].numel() == 0
+
+
 def test_concat_datasets(tmp_path):
     # a: episodes 0, 1 (5 and 7 frames); b: episodes 0, 1, 2 (3, 9, 2 frames), curated view of 0 and 2.
     _dataset(tmp_path / "a", [[5, 7]])

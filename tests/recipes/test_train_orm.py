@@ -184,3 +184,45 @@ def test_bfloat16_autocast_on_a_cpu_without_it_warns(monkeypatch):
         warn_slow_autocast(Config(orm=ORMConfig.cpu(autocast_dtype=None)))  # float32: nothing to say
         monkeypatch.setattr(train_orm, "native_bf16_ok", lambda: True)
         warn_slow_autocast(bf16)
+
+
+def test_a_run_killed_mid_epoch_resumes_to_the_uninterrupted_weights(tmp_path, monkeypatch):
+    def run(out, **kw):
+        cfg = Config(output_dir=str(out), dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY,
+                     epochs=2, batch_size=2, steps_per_epoch=4, val_batches=1, torch_threads=1, length_grouping=4,
+                     mirror_prob=0.5, checkpoint_every_steps=2, lr_schedule="cosine", lr_warmup_steps=1, **kw)
+        main(cfg)
+        return cfg
+
+    run(tmp_path / "whole")
+    # Kill the second run in its 7th training step: epoch 2, after the checkpoint at step 6.
+    calls = {"n": 0}
+    real_step = torch.optim.Adam.step
+
+    def dying_step(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 7:
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", dying_step)
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "killed")
+    monkeypatch.setattr(torch.optim.Adam, "step", real_step)
+    mid = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)["meta"]
+    assert (mid["epoch"], mid["step_in_epoch"], mid["step"]) == (1, 2, 6)
+    run(tmp_path / "killed", resume=True)
+    whole = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)
+    resumed = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    assert (resumed["meta"]["epoch"], resumed["meta"]["step"]) == (2, 8)
+    assert "step_in_epoch" not in resumed["meta"]
+    for name, value in whole["state"]["orm"].items():
+        assert torch.equal(value, resumed["state"]["orm"][name]), name
+    assert resumed["meta"]["validation"]["loss"] == whole["meta"]["validation"]["loss"]
+
+
+def test_checkpoint_every_steps_must_not_be_negative(tmp_path):
+    cfg = Config(output_dir=str(tmp_path), dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY,
+                 checkpoint_every_steps=-1, torch_threads=1)
+    with pytest.raises(ValueError, match="checkpoint_every_steps"):
+        main(cfg)
