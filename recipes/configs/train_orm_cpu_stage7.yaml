@@ -1,8 +1,8 @@
 # probe run train_orm --config train_orm_cpu_stage7 ship_dir=probe/checkpoints/orm  (after train_orm_cpu_stage6)
-# Stage 7 of the CPU ORM: the shipped stage-6 model (4 blocks) trained on for six more epochs on the
+# Stage 7 of the CPU ORM: the shipped stage-6 model (4 blocks) trained on for four more epochs on the
 # same two collections and split. Stage 6's validation loss was still falling when its four-epoch
 # schedule ended (1.593 -> 1.562 over its last epoch), so a second, lower cosine follows it.
-# ~16 min per epoch on 2 AVX2 cores: about 100 min in all, across sessions with resume=true.
+# ~16 min per epoch on 2 AVX2 cores: about 70 min in all (resume=true continues a killed run).
 output_dir: outputs/train_orm_cpu_stage7
 seed: 0
 dataset_dir: [data/collect_cpu_seed2, data/collect_cpu_seed3]
@@ -30,14 +30,14 @@ mirror_prob: 0.5
 # moved IoU from 0.415 to 0.410 / 0.395 / 0.375, so the shift adds variety without a new task.
 shift_x: 0.3
 # Peak below stage 6's 1e-4: every block is trained now, and stage 6 dipped for an epoch at 1e-4.
-epochs: 6
+epochs: 4
 batch_size: 8
 max_len: 1500
 lr: 0.00005
 lr_schedule: cosine
 lr_min: 0.000005
 lr_warmup_steps: 100
-max_wall_minutes: 110.0
+max_wall_minutes: 80.0
 torch_threads: 2
 resume: false
 # A checkpoint every 100 steps (~1.5 min): a kill loses minutes, not a 16-minute epoch.
