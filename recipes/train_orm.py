@@ -276,11 +276,14 @@ def main(cfg: Config) -> None:
     def past_wall() -> bool:
         return bool(cfg.max_wall_minutes) and time.time() - t0 >= 60.0 * cfg.max_wall_minutes
 
-    def save_train_state(meta: dict) -> None:
+    def save_train_state(position: dict) -> dict:
+        """Writes checkpoint.pt at ``position`` (epochs done, and the step inside the next one);
+        returns its meta."""
         state = {"orm": orm.state_dict(), "optim": optim.state_dict(), "sched": sched.state_dict(),
                  "rng": rng_state(), "sampler": train_rb.sampler.state_dict()}
-        save_checkpoint(ckpt, "orm_train", arch, state, {"step": step, "wall_s": time.time() - t0, "best_val": best,
-                                                         "validation": val, **meta, **manifest})
+        meta = {**position, "step": step, "wall_s": time.time() - t0, "best_val": best, "validation": val, **manifest}
+        save_checkpoint(ckpt, "orm_train", arch, state, meta)
+        return meta
 
     if cfg.init_from and epoch == 0:
         # The starting weights on this run's validation split: the fine-tune's gain, measured on
@@ -332,9 +335,7 @@ def main(cfg: Config) -> None:
         print(f"epoch {epoch + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
         best = min(best, val["loss"])
         epochs_done = epoch + 1
-        save_train_state({"epoch": epochs_done})
-        meta = {"epoch": epochs_done, "step": step, "wall_s": time.time() - t0, "best_val": best, "validation": val,
-                **manifest}
+        meta = save_train_state({"epoch": epochs_done})
         save_orm_checkpoint(os.path.join(cfg.output_dir, "orm.pt"), orm, extra=meta)
         if past_wall() and epochs_done < cfg.epochs:
             print(f"stopping after epoch {epochs_done} of {cfg.epochs}: max_wall_minutes={cfg.max_wall_minutes} reached")
