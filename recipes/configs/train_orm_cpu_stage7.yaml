@@ -2,7 +2,7 @@
 # Stage 7 of the CPU ORM: the shipped stage-6 model (4 blocks) trained on for four more epochs on the
 # same two collections and split. Stage 6's validation loss was still falling when its four-epoch
 # schedule ended (1.593 -> 1.562 over its last epoch), so a second, lower cosine follows it.
-# ~16 min per epoch on 2 AVX2 cores: about 70 min in all (resume=true continues a killed run).
+# Measured: 59.3 min on 2 AVX2 cores (~13.5 min per epoch plus validation); resume=true continues a killed run.
 output_dir: outputs/train_orm_cpu_stage7
 seed: 0
 dataset_dir: [data/collect_cpu_seed2, data/collect_cpu_seed3]
