@@ -470,7 +470,10 @@ def _check_at(cls: type, path: tuple[str, ...], value: Any, raw: str | None, ctx
         raise
 
 
-def _merge(data: dict, path: Sequence[str], value: Any, file_ctx: _Ctx) -> None:
+def _merge(cls: type, data: dict, path: Sequence[str], value: Any, file_ctx: _Ctx) -> None:
+    """Sets ``value`` at ``path`` in ``data``. A mapping given for a dataclass section sets keys inside
+    it (the file keeps the others); one given for a ``dict`` field replaces it, so that
+    ``policies={nav3: p}`` means only nav3 (``policies.nav3=p`` changes one entry)."""
     node = data
     for i, part in enumerate(path[:-1]):
         child = node.get(part)
@@ -482,9 +485,10 @@ def _merge(data: dict, path: Sequence[str], value: Any, file_ctx: _Ctx) -> None:
             )
         node = child
     last = path[-1]
-    if isinstance(value, dict) and isinstance(node.get(last), dict):
+    section = _is_dataclass_type(_unwrap_optional(_field_type(cls, path, file_ctx)))
+    if section and isinstance(value, dict) and isinstance(node.get(last), dict):
         for k, v in value.items():
-            _merge(node[last], [k], v, file_ctx)
+            _merge(cls, data, (*path, k), v, file_ctx)
     else:
         node[last] = value
 
@@ -525,7 +529,7 @@ def load_config(
     cli_ctx = _Ctx(COMMAND_LINE)
     checked = [_check_override(cls, text, cli_ctx) for text in overrides]
     for key_path, value in checked:
-        _merge(data, key_path, value, file_ctx)
+        _merge(cls, data, key_path, value, file_ctx)
     return _build(cls, data, [], file_ctx)
 
 

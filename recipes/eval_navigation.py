@@ -38,12 +38,14 @@ class Config:
     episodes: int = 200
     time_limit: float = 60.0
     nthread: int = 2
+    # Mean actions (as deployed, the default) or samples from π_nav's TanhNormal.
+    deterministic: bool = True
     # Write each evaluated policy as <ship_dir>/<id>.pt with <id>.manifest.json (training meta + these
     # figures): how the package's shipped navigation checkpoints are made.
     ship_dir: str = ""
 
 
-def evaluate(env, actor, max_steps: int, dt: float) -> dict:
+def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict:
     """Runs every env of the batch once, in lockstep, to its first end; per-episode statistics."""
     b = env.batch_size[0]
     active = torch.ones(b, dtype=torch.bool)
@@ -59,7 +61,8 @@ def evaluate(env, actor, max_steps: int, dt: float) -> dict:
     ref = torch.where((present & static).any(-1), (present & static).float().argmax(-1), present.float().argmax(-1))
     ref_xy = ob["pose"][torch.arange(b), ref, :2]
     has_box = present.any(-1)  # an empty corridor has no side to pass on
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with torch.no_grad(), set_exploration_type(exploration):
         for step in range(max_steps):
             td = env.step(actor(td))
             nxt = td["next"]
@@ -95,7 +98,8 @@ def main(cfg: Config) -> None:
                                 time_limit=cfg.time_limit)
             env, _, _ = build_navigation_env(env_cfg, cfg.loc_checkpoint, policy.config, cfg.seed + 10 * j)
             dt = env.base_env.dt
-            results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt)
+            results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt,
+                                          cfg.deterministic)
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
         if cfg.ship_dir:
             os.makedirs(cfg.ship_dir, exist_ok=True)

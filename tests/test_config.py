@@ -269,6 +269,13 @@ def test_override_of_section_with_mapping_merges(write):
     assert cfg.env == Env(batch_size=5, dt=0.5)
 
 
+def test_override_of_dict_field_with_mapping_replaces_it(write):
+    # A dict field is a value, not a section: a mapping replaces the file's, a dotted key edits one entry.
+    p = write("weights:\n  a: 1.0\n  b: 2.0\n")
+    assert load_config(Cfg, p, ["weights={c: 3}"]).weights == {"c": 3.0}
+    assert load_config(Cfg, p, ["weights.c=3"]).weights == {"a": 1.0, "b": 2.0, "c": 3.0}
+
+
 def test_override_strings_need_no_quotes():
     # A str key gets the raw text when YAML would read something else.
     cfg = load_config(Cfg, None, ["name=2024", "ckpt=1.5", "output_dir=true"])
