@@ -1,0 +1,34 @@
+"""recipes/eval_navigation: the episode statistics and the exploration mode the policy runs in."""
+from dataclasses import asdict
+
+import pytest
+from torchrl.envs.utils import exploration_type, ExplorationType
+
+from probe.checkpoint import save_checkpoint
+from probe.envs.factory import EnvConfig
+from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
+from probe.policies.navigation import NavPolicy, NavPolicyConfig
+from recipes.eval_navigation import evaluate
+from recipes.train_navigation import build_navigation_env
+
+
+@pytest.mark.parametrize("deterministic, expected", [(True, ExplorationType.DETERMINISTIC),
+                                                     (False, ExplorationType.RANDOM)])
+def test_evaluate_runs_the_policy_in_the_chosen_exploration_mode(tmp_path, deterministic, expected):
+    loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
+    loc_path = str(tmp_path / "pi_loc.pt")
+    save_checkpoint(loc_path, "locomotion", {"policy": asdict(loc_cfg)}, {"policy": LocoPolicy(loc_cfg).state_dict()})
+    nav_cfg = NavPolicyConfig(actor_hidden=[16], critic_hidden=[16])
+    env_cfg = EnvConfig(task="navigation", num_envs=2, nthread=1, difficulty=["easy"], time_limit=60.0)
+    env, _, _ = build_navigation_env(env_cfg, loc_path, nav_cfg, seed=0)
+    actor = NavPolicy(nav_cfg, n_slots=3).actor
+    seen = []
+
+    def spy(td):
+        seen.append(exploration_type())
+        return actor(td)
+
+    stats = evaluate(env, spy, max_steps=3, dt=env.base_env.dt, deterministic=deterministic)
+    assert seen == [expected] * 3
+    # Three 25 Hz steps from the start pose reach no goal: nothing succeeded, nothing ended.
+    assert stats["episodes"] == 2 and stats["success_rate"] == 0.0 and stats["mean_time_to_goal"] is None
