@@ -7,7 +7,9 @@ goal or T_max. ``metrics.json`` maps each policy id to ``{easy, medium, hard}``,
 ``success_rate`` (goal within T_max), ``interaction_rate`` (episodes touching at least one box),
 ``mean_time_to_goal`` (s, successful episodes), ``fall_rate``, and ``left_pass_share``: the share
 of episodes that pass the first static box (the movable one when there is none) on its +y side,
-a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias).
+a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias), and
+``success_by_movable_length``: success per bin of the movable box's length across the corridor,
+where the long boxes that jam against the static row show up.
 """
 from __future__ import annotations
 
@@ -45,6 +47,23 @@ class Config:
     ship_dir: str = ""
 
 
+# Bin edges (m) of the movable box's length l for success_by_movable_length: the sampler's range
+# 0.4-1.7 m; past 1.1 m less than 0.9 m is left beside the box in the 2 m corridor.
+MOVABLE_LENGTH_BINS = (0.4, 0.8, 1.1, 1.4, 1.7)
+
+
+def success_by_length(success: torch.Tensor, length: torch.Tensor, edges=MOVABLE_LENGTH_BINS) -> dict:
+    """``{"lo-hi": {"success_rate", "episodes"}}`` per bin [lo, hi) of ``length`` (B,) (the last bin
+    is closed); ``success`` (B,) bool. Empty bins have a ``None`` rate."""
+    out = {}
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        upper = length <= hi if k == len(edges) - 2 else length < hi
+        inside = (length >= lo) & upper
+        n = int(inside.sum())
+        out[f"{lo:g}-{hi:g}"] = {"success_rate": float(success[inside].float().mean()) if n else None, "episodes": n}
+    return out
+
+
 def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict:
     """Runs every env of the batch once, in lockstep, to its first end; per-episode statistics."""
     b = env.batch_size[0]
@@ -61,6 +80,8 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
     ref = torch.where((present & static).any(-1), (present & static).float().argmax(-1), present.float().argmax(-1))
     ref_xy = ob["pose"][torch.arange(b), ref, :2]
     has_box = present.any(-1)  # an empty corridor has no side to pass on
+    # Slot 0 holds the movable box (absent in static Easy scenes).
+    movable_length = torch.where(present[:, 0] & ~static[:, 0], ob["size"][:, 0, 1], torch.nan)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(exploration):
         for step in range(max_steps):
@@ -82,6 +103,7 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
             "mean_time_to_goal": float(t_goal[success].mean()) if success.any() else None,
             "fall_rate": float(fell.float().mean()),
             "left_pass_share": float(side[~torch.isnan(side)].mean()) if (~torch.isnan(side)).any() else None,
+            "success_by_movable_length": success_by_length(success, movable_length),
             "episodes": b}
 
 

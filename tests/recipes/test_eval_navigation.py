@@ -8,7 +8,9 @@ from probe.checkpoint import save_checkpoint
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
-from recipes.eval_navigation import evaluate
+import torch
+
+from recipes.eval_navigation import evaluate, success_by_length
 from recipes.train_navigation import build_navigation_env
 
 
@@ -32,3 +34,12 @@ def test_evaluate_runs_the_policy_in_the_chosen_exploration_mode(tmp_path, deter
     assert seen == [expected] * 3
     # Three 25 Hz steps from the start pose reach no goal: nothing succeeded, nothing ended.
     assert stats["episodes"] == 2 and stats["success_rate"] == 0.0 and stats["mean_time_to_goal"] is None
+
+
+def test_success_by_length_bins_episodes_by_the_movable_box_length():
+    # Lengths 0.5, 0.7 | 0.9 | (none) | 1.7 (closed last bin); NaN (no movable box) falls in no bin.
+    length = torch.tensor([0.5, 0.7, 0.9, 1.7, float("nan")])
+    success = torch.tensor([True, False, True, False, True])
+    bins = success_by_length(success, length, edges=(0.4, 0.8, 1.1, 1.4, 1.7))
+    assert bins == {"0.4-0.8": {"success_rate": 0.5, "episodes": 2}, "0.8-1.1": {"success_rate": 1.0, "episodes": 1},
+                    "1.1-1.4": {"success_rate": None, "episodes": 0}, "1.4-1.7": {"success_rate": 0.0, "episodes": 1}}
