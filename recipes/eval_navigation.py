@@ -21,6 +21,8 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from probe.checkpoint import atomic_write_json, save_checkpoint
+from probe.config import ConfigError
+from probe.envs.scenes import SCENE_KINDS
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import load_locomotion_policy
 from probe.policies.navigation import load_navigation_policy
@@ -107,7 +109,17 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
             "episodes": b}
 
 
+def scene_seed(seed: int, difficulty: str) -> int:
+    """The scene seed of one difficulty: fixed by the difficulty itself, not by its place in the
+    ``difficulties`` list, so that ``difficulties=[hard]`` runs the default run's Hard scenes."""
+    if difficulty not in SCENE_KINDS:
+        raise ConfigError(f"difficulties: unknown difficulty '{difficulty}'; expected one of {SCENE_KINDS}")
+    return seed + 10 * SCENE_KINDS.index(difficulty)
+
+
 def main(cfg: Config) -> None:
+    for diff in cfg.difficulties:
+        scene_seed(cfg.seed, diff)  # a bad name fails before any policy runs
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
     load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
@@ -115,10 +127,10 @@ def main(cfg: Config) -> None:
     for k, (pid, path) in enumerate(cfg.policies.items()):
         policy, meta = load_navigation_policy(path)
         results[pid] = {}
-        for j, diff in enumerate(cfg.difficulties):
+        for diff in cfg.difficulties:
             env_cfg = EnvConfig(task="navigation", num_envs=cfg.episodes, nthread=cfg.nthread, difficulty=[diff],
                                 time_limit=cfg.time_limit)
-            env, _, _ = build_navigation_env(env_cfg, cfg.loc_checkpoint, policy.config, cfg.seed + 10 * j)
+            env, _, _ = build_navigation_env(env_cfg, cfg.loc_checkpoint, policy.config, scene_seed(cfg.seed, diff))
             dt = env.base_env.dt
             results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt,
                                           cfg.deterministic)

@@ -10,7 +10,8 @@ from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
 import torch
 
-from recipes.eval_navigation import evaluate, success_by_length
+from probe.config import ConfigError
+from recipes.eval_navigation import evaluate, scene_seed, success_by_length
 from recipes.train_navigation import build_navigation_env
 
 
@@ -43,3 +44,10 @@ def test_success_by_length_bins_episodes_by_the_movable_box_length():
     bins = success_by_length(success, length, edges=(0.4, 0.8, 1.1, 1.4, 1.7))
     assert bins == {"0.4-0.8": {"success_rate": 0.5, "episodes": 2}, "0.8-1.1": {"success_rate": 1.0, "episodes": 1},
                     "1.1-1.4": {"success_rate": None, "episodes": 0}, "1.4-1.7": {"success_rate": 0.0, "episodes": 1}}
+
+
+def test_scene_seed_depends_on_the_difficulty_not_its_place_in_the_list():
+    # The default list (easy, medium, hard) keeps its seeds 2000, 2010, 2020; hard alone is still 2020.
+    assert [scene_seed(2000, d) for d in ("easy", "medium", "hard")] == [2000, 2010, 2020]
+    with pytest.raises(ConfigError, match="difficulties: unknown difficulty 'hardest'"):
+        scene_seed(2000, "hardest")
