@@ -22,8 +22,8 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from probe.checkpoint import atomic_write_json, save_checkpoint
 from probe.config import ConfigError
-from probe.envs.scenes import SCENE_KINDS
 from probe.envs.factory import EnvConfig
+from probe.envs.scenes import SCENE_KINDS
 from probe.policies.locomotion import load_locomotion_policy
 from probe.policies.navigation import load_navigation_policy
 from recipes.train_navigation import build_navigation_env
@@ -50,7 +50,7 @@ class Config:
 
 
 # Bin edges (m) of the movable box's length l for success_by_movable_length: the sampler's range
-# 0.4-1.7 m; past 1.1 m less than 0.9 m is left beside the box in the 2 m corridor.
+# 0.4-1.7 m; past 1.1 m, less than 0.9 m is left on both sides together in the 2 m corridor.
 MOVABLE_LENGTH_BINS = (0.4, 0.8, 1.1, 1.4, 1.7)
 
 
