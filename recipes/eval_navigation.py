@@ -124,7 +124,7 @@ def main(cfg: Config) -> None:
     torch.set_num_threads(1)
     load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
     results = {}
-    for k, (pid, path) in enumerate(cfg.policies.items()):
+    for pid, path in cfg.policies.items():
         policy, meta = load_navigation_policy(path)
         results[pid] = {}
         for diff in cfg.difficulties:

@@ -1,16 +1,15 @@
-"""recipes/eval_navigation: the episode statistics and the exploration mode the policy runs in."""
+"""recipes/eval_navigation: the exploration mode the policy runs in, the length bins, the scene seeds."""
 from dataclasses import asdict
 
 import pytest
-from torchrl.envs.utils import exploration_type, ExplorationType
+import torch
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 from probe.checkpoint import save_checkpoint
+from probe.config import ConfigError
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
-import torch
-
-from probe.config import ConfigError
 from recipes.eval_navigation import evaluate, scene_seed, success_by_length
 from recipes.train_navigation import build_navigation_env
 
