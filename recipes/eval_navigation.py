@@ -7,9 +7,16 @@ goal or T_max. ``metrics.json`` maps each policy id to ``{easy, medium, hard}``,
 ``success_rate`` (goal within T_max), ``interaction_rate`` (episodes touching at least one box),
 ``mean_time_to_goal`` (s, successful episodes), ``fall_rate``, and ``left_pass_share``: the share
 of episodes that pass the first static box (the movable one when there is none) on its +y side,
-a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias), and
+a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias), ``push_share``:
+the share of episodes with a movable box that moved it more than 0.1 m (pushing through against going
+around), and
 ``success_by_movable_length``: success per bin of the movable box's length across the corridor,
 where the long boxes that jam against the static row show up.
+
+``coverage.json`` maps each difficulty to what the policies solve together on its (shared) scenes:
+``any_policy_success_rate`` (solved by at least one: a floor on how many scenes can be solved at
+all, and what the policy mix can show the dataset), ``all_policies_success_rate`` and the former
+per length bin.
 """
 from __future__ import annotations
 
@@ -49,6 +56,8 @@ class Config:
     ship_dir: str = ""
 
 
+# A movable box counts as pushed when it went further than this (m) from where it started.
+PUSHED = 0.1
 # Bin edges (m) of the movable box's length l for success_by_movable_length: the sampler's range
 # 0.4-1.7 m; past 1.1 m, less than 0.9 m is left on both sides together in the 2 m corridor.
 MOVABLE_LENGTH_BINS = (0.4, 0.8, 1.1, 1.4, 1.7)
@@ -66,8 +75,12 @@ def success_by_length(success: torch.Tensor, length: torch.Tensor, edges=MOVABLE
     return out
 
 
-def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict:
-    """Runs every env of the batch once, in lockstep, to its first end; per-episode statistics."""
+def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict[str, torch.Tensor]:
+    """Runs every env of the batch once, in lockstep, to its first end. Per-episode tensors, each (B,):
+    ``success``, ``fell``, ``touched`` (bool), ``t_goal`` (s, NaN unless reached), ``side`` (1 passed
+    the reference box on its +y side, 0 on its -y side, NaN not passed), ``movable_length`` (m) and
+    ``movable_shift`` (m, the movable box's largest planar distance from its start while the episode
+    ran); the last two are NaN without a movable box."""
     b = env.batch_size[0]
     active = torch.ones(b, dtype=torch.bool)
     success = torch.zeros(b, dtype=torch.bool)
@@ -83,7 +96,10 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
     ref_xy = ob["pose"][torch.arange(b), ref, :2]
     has_box = present.any(-1)  # an empty corridor has no side to pass on
     # Slot 0 holds the movable box (absent in static Easy scenes).
-    movable_length = torch.where(present[:, 0] & ~static[:, 0], ob["size"][:, 0, 1], torch.nan)
+    has_movable = present[:, 0] & ~static[:, 0]
+    movable_length = torch.where(has_movable, ob["size"][:, 0, 1], torch.nan)
+    movable_start = ob["pose"][:, 0, :2]
+    movable_shift = torch.zeros(b)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(exploration):
         for step in range(max_steps):
@@ -91,6 +107,8 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
             nxt = td["next"]
             done = nxt["done"].squeeze(-1) & active
             touched |= active & nxt["obstacles", "touched"].any(-1)
+            shift = (nxt["obstacles", "pose"][:, 0, :2] - movable_start).norm(dim=-1)
+            movable_shift = torch.where(active, torch.maximum(movable_shift, shift), movable_shift)
             passing = active & has_box & torch.isnan(side) & (nxt["pose"][:, 0] > ref_xy[:, 0])
             side = torch.where(passing, (nxt["pose"][:, 1] > ref_xy[:, 1]).float(), side)
             success |= done & nxt["success"].squeeze(-1)
@@ -100,13 +118,41 @@ def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) 
             if not active.any():
                 break
             td = nxt
-    ok = success.float()
-    return {"success_rate": float(ok.mean()), "interaction_rate": float(touched.float().mean()),
+    return {"success": success, "fell": fell, "touched": touched, "t_goal": t_goal, "side": side,
+            "movable_length": movable_length,
+            "movable_shift": torch.where(has_movable, movable_shift, torch.nan)}
+
+
+def summarize(episodes: dict[str, torch.Tensor]) -> dict:
+    """The statistics of ``metrics.json`` from :func:`run_episodes`' per-episode tensors."""
+    success, t_goal, side = episodes["success"], episodes["t_goal"], episodes["side"]
+    passed = ~torch.isnan(side)
+    shift = episodes["movable_shift"]
+    with_movable = ~torch.isnan(shift)
+    return {"success_rate": float(success.float().mean()), "interaction_rate": float(episodes["touched"].float().mean()),
             "mean_time_to_goal": float(t_goal[success].mean()) if success.any() else None,
-            "fall_rate": float(fell.float().mean()),
-            "left_pass_share": float(side[~torch.isnan(side)].mean()) if (~torch.isnan(side)).any() else None,
-            "success_by_movable_length": success_by_length(success, movable_length),
-            "episodes": b}
+            "fall_rate": float(episodes["fell"].float().mean()),
+            "left_pass_share": float(side[passed].mean()) if passed.any() else None,
+            "push_share": float((shift[with_movable] > PUSHED).float().mean()) if with_movable.any() else None,
+            "success_by_movable_length": success_by_length(success, episodes["movable_length"]),
+            "episodes": success.shape[0]}
+
+
+def evaluate(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict:
+    """:func:`summarize` of :func:`run_episodes`: one policy's statistics on one batch of scenes."""
+    return summarize(run_episodes(env, actor, max_steps, dt, deterministic))
+
+
+def coverage(success: dict[str, torch.Tensor], movable_length: torch.Tensor) -> dict:
+    """How many scenes the policies solve together: ``success`` maps each policy id to its (B,) bool
+    successes on the same B scenes. The share solved by at least one policy bounds what the policy mix
+    shows the dataset, and is a floor on the share that can be solved at all."""
+    stacked = torch.stack(list(success.values()))
+    any_policy = stacked.any(0)
+    return {"policies": list(success), "any_policy_success_rate": float(any_policy.float().mean()),
+            "all_policies_success_rate": float(stacked.all(0).float().mean()),
+            "any_policy_success_by_movable_length": success_by_length(any_policy, movable_length),
+            "episodes": int(stacked.shape[1])}
 
 
 def scene_seed(seed: int, difficulty: str) -> int:
@@ -123,7 +169,7 @@ def main(cfg: Config) -> None:
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
     load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
-    results = {}
+    results, solved, lengths = {}, {}, {}
     for pid, path in cfg.policies.items():
         policy, meta = load_navigation_policy(path)
         results[pid] = {}
@@ -132,8 +178,11 @@ def main(cfg: Config) -> None:
                                 time_limit=cfg.time_limit)
             env, _, _ = build_navigation_env(env_cfg, cfg.loc_checkpoint, policy.config, scene_seed(cfg.seed, diff))
             dt = env.base_env.dt
-            results[pid][diff] = evaluate(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt,
-                                          cfg.deterministic)
+            episodes = run_episodes(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt, cfg.deterministic)
+            results[pid][diff] = summarize(episodes)
+            # Every policy meets the same scenes of a difficulty (one scene seed), so they line up.
+            solved.setdefault(diff, {})[pid] = episodes["success"]
+            lengths[diff] = episodes["movable_length"]
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
         if cfg.ship_dir:
             os.makedirs(cfg.ship_dir, exist_ok=True)
@@ -147,3 +196,7 @@ def main(cfg: Config) -> None:
             print(f"shipped {cfg.ship_dir}/{pid}.pt")
     os.makedirs(cfg.output_dir, exist_ok=True)
     atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), results)
+    together = {diff: coverage(solved[diff], lengths[diff]) for diff in solved}
+    for diff, c in together.items():
+        print(f"any policy {diff}: {c['any_policy_success_rate']:.3f} (all: {c['all_policies_success_rate']:.3f})")
+    atomic_write_json(os.path.join(cfg.output_dir, "coverage.json"), together)

@@ -1,4 +1,4 @@
-"""recipes/eval_navigation: the exploration mode the policy runs in, the length bins, the scene seeds."""
+"""recipes/eval_navigation: the exploration mode, the statistics, the length bins, the policies together, the scene seeds."""
 from dataclasses import asdict
 
 import pytest
@@ -10,7 +10,7 @@ from probe.config import ConfigError
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
-from recipes.eval_navigation import evaluate, scene_seed, success_by_length
+from recipes.eval_navigation import coverage, evaluate, scene_seed, success_by_length, summarize
 from recipes.train_navigation import build_navigation_env
 
 
@@ -50,3 +50,29 @@ def test_scene_seed_depends_on_the_difficulty_not_its_place_in_the_list():
     assert [scene_seed(2000, d) for d in ("easy", "medium", "hard")] == [2000, 2010, 2020]
     with pytest.raises(ConfigError, match="difficulties: unknown difficulty 'hardest'"):
         scene_seed(2000, "hardest")
+
+
+def test_coverage_counts_scenes_solved_by_any_and_by_all_policies():
+    # Four shared scenes: a solves 0 and 1, b solves 1 and 2; nobody solves 3.
+    success = {"a": torch.tensor([True, True, False, False]), "b": torch.tensor([False, True, True, False])}
+    length = torch.tensor([0.5, 0.5, 1.5, 1.5])
+    c = coverage(success, length)
+    assert c["policies"] == ["a", "b"] and c["episodes"] == 4
+    assert c["any_policy_success_rate"] == 0.75 and c["all_policies_success_rate"] == 0.25
+    by_length = c["any_policy_success_by_movable_length"]
+    assert by_length["0.4-0.8"] == {"success_rate": 1.0, "episodes": 2}
+    assert by_length["1.4-1.7"] == {"success_rate": 0.5, "episodes": 2}
+
+
+def test_summarize_reads_the_per_episode_tensors():
+    # Two episodes: one reached the goal at 10 s passing on +y; one fell before passing anything.
+    episodes = {"success": torch.tensor([True, False]), "fell": torch.tensor([False, True]),
+                "touched": torch.tensor([True, False]), "t_goal": torch.tensor([10.0, float("nan")]),
+                "side": torch.tensor([1.0, float("nan")]), "movable_length": torch.tensor([0.6, float("nan")]),
+                "movable_shift": torch.tensor([0.3, float("nan")])}
+    stats = summarize(episodes)
+    assert stats["success_rate"] == 0.5 and stats["interaction_rate"] == 0.5 and stats["fall_rate"] == 0.5
+    assert stats["mean_time_to_goal"] == 10.0 and stats["left_pass_share"] == 1.0 and stats["episodes"] == 2
+    # Only the first scene has a movable box, and it went 0.3 m > 0.1 m: pushed.
+    assert stats["push_share"] == 1.0
+    assert stats["success_by_movable_length"]["0.4-0.8"] == {"success_rate": 1.0, "episodes": 1}
