@@ -80,7 +80,8 @@ def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = Tr
     ``success``, ``fell``, ``touched`` (bool), ``t_goal`` (s, NaN unless reached), ``side`` (1 passed
     the reference box on its +y side, 0 on its -y side, NaN not passed), ``movable_length`` (m) and
     ``movable_shift`` (m, the movable box's largest planar distance from its start while the episode
-    ran); the last two are NaN without a movable box."""
+    ran); the last two are NaN without a movable box. ``scene`` (B, S, 5): each box's start pose and
+    size (x, y, yaw, w, l), which identifies the scenes."""
     b = env.batch_size[0]
     active = torch.ones(b, dtype=torch.bool)
     success = torch.zeros(b, dtype=torch.bool)
@@ -120,7 +121,8 @@ def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = Tr
             td = nxt
     return {"success": success, "fell": fell, "touched": touched, "t_goal": t_goal, "side": side,
             "movable_length": movable_length,
-            "movable_shift": torch.where(has_movable, movable_shift, torch.nan)}
+            "movable_shift": torch.where(has_movable, movable_shift, torch.nan),
+            "scene": torch.cat([ob["pose"], ob["size"]], -1)}
 
 
 def summarize(episodes: dict[str, torch.Tensor]) -> dict:
@@ -169,7 +171,7 @@ def main(cfg: Config) -> None:
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
     load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
-    results, solved, lengths = {}, {}, {}
+    results, solved, lengths, scenes = {}, {}, {}, {}
     for pid, path in cfg.policies.items():
         policy, meta = load_navigation_policy(path)
         results[pid] = {}
@@ -180,7 +182,9 @@ def main(cfg: Config) -> None:
             dt = env.base_env.dt
             episodes = run_episodes(env, policy.actor, int(round(cfg.time_limit / dt)) + 1, dt, cfg.deterministic)
             results[pid][diff] = summarize(episodes)
-            # Every policy meets the same scenes of a difficulty (one scene seed), so they line up.
+            # Every policy meets the same scenes of a difficulty (one scene seed): coverage lines them up.
+            if not torch.equal(scenes.setdefault(diff, episodes["scene"]), episodes["scene"]):
+                raise RuntimeError(f"eval_navigation: {pid} met other {diff} scenes than the policies before it")
             solved.setdefault(diff, {})[pid] = episodes["success"]
             lengths[diff] = episodes["movable_length"]
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")

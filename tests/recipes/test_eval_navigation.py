@@ -1,4 +1,5 @@
 """recipes/eval_navigation: the exploration mode, the statistics, the length bins, the policies together, the scene seeds."""
+import json
 from dataclasses import asdict
 
 import pytest
@@ -10,7 +11,7 @@ from probe.config import ConfigError
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
-from recipes.eval_navigation import coverage, evaluate, scene_seed, success_by_length, summarize
+from recipes.eval_navigation import Config, coverage, evaluate, main, scene_seed, success_by_length, summarize
 from recipes.train_navigation import build_navigation_env
 
 
@@ -76,3 +77,23 @@ def test_summarize_reads_the_per_episode_tensors():
     # Only the first scene has a movable box, and it went 0.3 m > 0.1 m: pushed.
     assert stats["push_share"] == 1.0
     assert stats["success_by_movable_length"]["0.4-0.8"] == {"success_rate": 1.0, "episodes": 1}
+
+
+def test_main_writes_metrics_and_what_the_policies_solve_together(tmp_path):
+    loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
+    loc_path = str(tmp_path / "pi_loc.pt")
+    save_checkpoint(loc_path, "locomotion", {"policy": asdict(loc_cfg)}, {"policy": LocoPolicy(loc_cfg).state_dict()})
+    policies = {}
+    for pid in ("a", "b"):
+        nav = NavPolicy(NavPolicyConfig(actor_hidden=[16], critic_hidden=[16]), n_slots=3)
+        policies[pid] = str(tmp_path / f"{pid}.pt")
+        save_checkpoint(policies[pid], "navigation", {"policy": nav.config_dict()}, {"policy": nav.state_dict()})
+    out = tmp_path / "out"
+    main(Config(output_dir=str(out), loc_checkpoint=loc_path, policies=policies, difficulties=["medium"],
+                episodes=2, time_limit=0.2, nthread=1))
+    metrics = json.loads((out / "metrics.json").read_text())
+    together = json.loads((out / "coverage.json").read_text())
+    assert set(metrics) == {"a", "b"} and set(metrics["a"]) == {"medium"}
+    # 0.2 s reaches no goal: nothing is solved by either policy, and both met the same two scenes.
+    assert together["medium"]["policies"] == ["a", "b"] and together["medium"]["episodes"] == 2
+    assert together["medium"]["any_policy_success_rate"] == 0.0
