@@ -15,7 +15,7 @@ where the long boxes that jam against the static row show up.
 
 ``coverage.json`` maps each difficulty to what the policies solve together on its (shared) scenes:
 ``any_policy_success_rate`` (solved by at least one: a floor on how many scenes can be solved at
-all, and what the policy mix can show the dataset), ``all_policies_success_rate`` and the former
+all, and what the policy mix can show the dataset), ``all_policies_success_rate``, and the first
 per length bin.
 """
 from __future__ import annotations
