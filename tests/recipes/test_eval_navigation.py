@@ -15,12 +15,18 @@ from recipes.eval_navigation import Config, coverage, evaluate, main, scene_seed
 from recipes.train_navigation import build_navigation_env
 
 
+@pytest.fixture
+def loc_path(tmp_path) -> str:
+    """A tiny untrained π_loc checkpoint."""
+    loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
+    path = str(tmp_path / "pi_loc.pt")
+    save_checkpoint(path, "locomotion", {"policy": asdict(loc_cfg)}, {"policy": LocoPolicy(loc_cfg).state_dict()})
+    return path
+
+
 @pytest.mark.parametrize("deterministic, expected", [(True, ExplorationType.DETERMINISTIC),
                                                      (False, ExplorationType.RANDOM)])
-def test_evaluate_runs_the_policy_in_the_chosen_exploration_mode(tmp_path, deterministic, expected):
-    loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
-    loc_path = str(tmp_path / "pi_loc.pt")
-    save_checkpoint(loc_path, "locomotion", {"policy": asdict(loc_cfg)}, {"policy": LocoPolicy(loc_cfg).state_dict()})
+def test_evaluate_runs_the_policy_in_the_chosen_exploration_mode(loc_path, deterministic, expected):
     nav_cfg = NavPolicyConfig(actor_hidden=[16], critic_hidden=[16])
     env_cfg = EnvConfig(task="navigation", num_envs=2, nthread=1, difficulty=["easy"], time_limit=60.0)
     env, _, _ = build_navigation_env(env_cfg, loc_path, nav_cfg, seed=0)
@@ -79,10 +85,7 @@ def test_summarize_reads_the_per_episode_tensors():
     assert stats["success_by_movable_length"]["0.4-0.8"] == {"success_rate": 1.0, "episodes": 1}
 
 
-def test_main_writes_metrics_and_what_the_policies_solve_together(tmp_path):
-    loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
-    loc_path = str(tmp_path / "pi_loc.pt")
-    save_checkpoint(loc_path, "locomotion", {"policy": asdict(loc_cfg)}, {"policy": LocoPolicy(loc_cfg).state_dict()})
+def test_main_writes_metrics_and_what_the_policies_solve_together(tmp_path, loc_path):
     policies = {}
     for pid in ("a", "b"):
         nav = NavPolicy(NavPolicyConfig(actor_hidden=[16], critic_hidden=[16]), n_slots=3)
