@@ -61,7 +61,7 @@ def hierarchy(batch: int, loc, nav, nthread: int, record: bool = False):
     cfg = EnvConfig(task="navigation", num_envs=batch, nthread=nthread, difficulty=["hard"], time_limit=60.0,
                     domain_randomization=False)
     probe_env = build_env(cfg, seed=0)
-    low = RecordTargets(loc.policy) if record else loc.policy
+    low = RecordTargets(loc.deployed) if record else loc.deployed
     nav = nav if nav is not None else NavPolicy(NavPolicyConfig(), n_slots=probe_env.n_slots)
     base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
     env = TransformedEnv(NavigationEnv(base, low), nav_transforms(nav.config))

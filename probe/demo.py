@@ -119,7 +119,7 @@ class SceneRunner:
             from probe.policies.navigation import nav_transforms
 
             base = TransformedEnv(self.probe_env, loc_transforms(loc.config.history))
-            self.env = TransformedEnv(NavigationEnv(base, loc.policy, decimation=NAV_DECIMATION),
+            self.env = TransformedEnv(NavigationEnv(base, loc.deployed, decimation=NAV_DECIMATION),
                                       nav_transforms(nav.config))
             self.actor = nav.actor
         else:

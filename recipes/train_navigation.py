@@ -46,7 +46,7 @@ def build_navigation_env(env_cfg: EnvConfig, loc_checkpoint: str, nav_cfg: NavPo
                          f"env.action_scale is {env_cfg.action_scale}")
     probe_env = build_env(env_cfg, seed)
     base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
-    return TransformedEnv(NavigationEnv(base, loc.policy), nav_transforms(nav_cfg)), probe_env, loc
+    return TransformedEnv(NavigationEnv(base, loc.deployed), nav_transforms(nav_cfg)), probe_env, loc
 
 
 def navigation_stats(data: TensorDict) -> dict:

@@ -234,7 +234,7 @@ def build_benchmark_env(cfg: BenchmarkConfig, difficulty: str, num_envs: int):
                              "the round robin shares one history transform")
     probe_env = build_env(env_cfg, env_seed)
     base = TransformedEnv(probe_env, loc_transforms(loc.config.history))
-    env = TransformedEnv(NavigationEnv(base, loc.policy), nav_transforms(ref))
+    env = TransformedEnv(NavigationEnv(base, loc.deployed), nav_transforms(ref))
     return env, probe_env, RoundRobinNavigator([n.actor for n in navs])
 
 

@@ -123,7 +123,7 @@ class NavigationEnv(EnvBase):
                 r = torch.where(ended, torch.zeros_like(r), r)
                 reward = r if reward is None else reward + r
                 first_end = nxt["done"] & ~ended
-                if steps:
+                if steps and bool(ended.any()):
                     # Keep the ending step's observation for envs that ended at an earlier substep.
                     nxt = _where(ended, steps[-1], nxt)
                 ended = ended | first_end
@@ -153,8 +153,9 @@ class NavigationEnv(EnvBase):
 def _where(cond, a: TensorDictBase, b: TensorDictBase) -> TensorDictBase:
     """Per env (cond (B, 1)), the entries of ``a`` where cond else ``b``."""
     out = b.clone(False)
+    in_a = set(a.keys(include_nested=True, leaves_only=True))
     for key in b.keys(include_nested=True, leaves_only=True):
-        if key in a.keys(include_nested=True, leaves_only=True):
+        if key in in_a:
             va, vb = a[key], b[key]
             c = cond.reshape(cond.shape[0], *([1] * (vb.ndim - 1)))
             out.set(key, torch.where(c, va, vb))

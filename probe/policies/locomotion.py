@@ -126,7 +126,9 @@ class LocoPolicy(nn.Module):
         adaptation: TensorDictModule ``loc_history -> z_phys`` (the student).
         actor: ProbabilisticActor ``(loc_obs, z_phys, clock, command) -> action`` (IndependentNormal),
             what PPO optimises: it reads the z_phys recorded at collection time.
-        policy: ``adaptation`` then ``actor``: what runs in the env, in training and deployed.
+        policy: ``adaptation`` then ``actor``: what runs in the env while π_loc trains.
+        deployed: ``adaptation`` then the actor's mean as ``action``: the frozen π_loc, equal to
+            ``policy`` under deterministic exploration.
         critic: ValueOperator ``critic_obs -> state_value``.
 
     >>> policy = LocoPolicy(LocoPolicyConfig(actor_hidden=[32], critic_hidden=[32], adaptation_hidden=[32]))
@@ -155,6 +157,14 @@ class LocoPolicy(nn.Module):
         )
         self.policy = TensorDictSequential(self.adaptation, self.actor)
         self.critic = ValueOperator(self.critic_net, in_keys=["critic_obs"])
+
+    @property
+    def deployed(self) -> TensorDictSequential:
+        """The deterministic action (the distribution's mean) without building the distribution or
+        its log-probability: what the hierarchy runs under π_nav, a third cheaper per call at B = 64.
+        A property, so that checkpoints do not hold its (shared) weights twice."""
+        mean = TensorDictModule(self.mean_net, in_keys=["loc_obs", "z_phys", "clock", "command"], out_keys=["action"])
+        return TensorDictSequential(self.adaptation, mean)
 
     def config_dict(self) -> dict:
         return asdict(self.config)

@@ -19,8 +19,8 @@ class _CountingPolicy(torch.nn.Module):
         return td
 
 
-def _env(b=2, decimation=2):
-    base = TransformedEnv(make_env("navigation", num_envs=b, difficulty="easy", seed=0,
+def _env(b=2, decimation=2, time_limit=60.0):
+    base = TransformedEnv(make_env("navigation", num_envs=b, difficulty="easy", seed=0, time_limit=time_limit,
                                    dr=DomainRandomization(enabled=False)), loc_transforms(30))
     low = _CountingPolicy()
     return NavigationEnv(base, low, decimation=decimation), low
@@ -50,6 +50,25 @@ def test_reward_is_the_sum_of_the_low_level_rewards():
     # At the start pose: distance 3.4 m, time: two 0.02 s steps of the authors' per-second scales.
     expected = 2 * 0.02 * (-0.03 * 3.4 - 0.01)
     assert abs(float(out["reward"]) - expected) < 2e-3
+
+
+def test_an_episode_ending_at_the_first_substep_reports_that_substep():
+    # 3 control steps of 20 ms: the time limit falls on the first substep of the second nav step.
+    env, _ = _env(b=2, time_limit=0.06)
+    td = env.reset()
+    td["command"] = torch.zeros(2, 3)
+    first = env.step(td)["next"]
+    assert not first["done"].any()
+    td = first.clone()
+    td["command"] = torch.zeros(2, 3)
+    out = env.step(td)["next"]
+    assert out["done"].all() and out["truncated"].all()
+    assert torch.allclose(out["elapsed"], torch.full((2, 1), 0.06))  # not the 0.08 of the second substep
+    assert torch.equal(out["low_level", "joint_pos"][:, 1], out["low_level", "joint_pos"][:, 0])
+    # Only the first substep's reward counts: the timeout (-1, terminal) and the distance and time
+    # terms over one 0.02 s step; the second substep would add another 0.02 s of them.
+    expected = -1.0 + 0.02 * (-0.03 * (3.4 - out["pose"][:, :1]) - 0.01)
+    assert torch.allclose(out["reward"], expected, atol=1e-5)
 
 
 def test_nav_observation_scaling():

@@ -31,6 +31,19 @@ def test_a_fresh_policy_plays_the_scripted_trot():
     assert out["z_phys"].shape == (4, 6)
 
 
+def test_deployed_is_the_policy_mean_and_holds_no_weights_of_its_own():
+    torch.manual_seed(0)
+    policy = LocoPolicy(SMALL)
+    for p in policy.mean_net.mlp.parameters():  # away from the near-zero init, so the residual counts
+        p.data.normal_(0.0, 0.3)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        expected = policy.policy(_inputs())["action"]
+        out = policy.deployed(_inputs())
+    assert torch.equal(out["action"], expected)
+    assert "action_log_prob" not in out.keys() and "scale" not in out.keys()
+    assert not any(k.startswith("deployed") for k in policy.state_dict())
+
+
 def test_the_student_is_trained_by_regression_only():
     policy = LocoPolicy(SMALL)
     td = policy.adaptation(_inputs())
