@@ -297,7 +297,10 @@ def _build(cls: type, data: Mapping, path: list, ctx: _Ctx, base: Any = None) ->
             raise ctx.fail(f"missing required key '{key}'{ctx.missing_hint.format(key=key)}")
         else:
             kwargs[name] = fallback
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as e:  # a section's own checks (__post_init__), reported with file and key
+        raise ctx.fail(f"section '{_key(path)}': {e}") from None
 
 
 def _convert(value: Any, tp: Any, path: list, ctx: _Ctx, base: Any = dataclasses.MISSING) -> Any:

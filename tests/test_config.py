@@ -55,6 +55,21 @@ class Cfg:
 
 
 @dataclass
+class Checked:
+    low: float = 0.0
+    high: float = 1.0
+
+    def __post_init__(self):
+        if self.low > self.high:
+            raise ValueError(f"low {self.low} > high {self.high}")
+
+
+@dataclass
+class WithChecked:
+    band: Checked = field(default_factory=Checked)
+
+
+@dataclass
 class Required:
     output_dir: str
     seed: int = 0
@@ -175,6 +190,11 @@ def test_missing_required_key(write):
         "x.yaml: missing required key 'output_dir'"
     )
     assert load_config(Required, write("seed: 1\n"), ["output_dir=o"]) == Required("o", 1)
+
+
+def test_a_section_that_rejects_its_values_names_file_and_key(write):
+    msg = error_of(load_config, WithChecked, write("band:\n  low: 2.0\n"))
+    assert msg == "x.yaml: section 'band': low 2.0 > high 1.0"
 
 
 def test_missing_file(write):

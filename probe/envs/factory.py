@@ -6,6 +6,7 @@ from typing import Literal
 
 from probe.envs.arena import CorridorConfig
 from probe.envs.go1 import PDGains
+from probe.envs.scenes import SceneConfig
 from probe.envs.tasks import CommandConfig, DomainRandomization, Locomotion, Navigation
 from probe.envs.torchrl_env import ProbeEnv
 
@@ -31,6 +32,9 @@ class EnvConfig:
     # {term: scale} for the task's reward terms; None keeps the task's defaults (the authors' scales
     # for navigation, legged_gym's for locomotion).
     reward_scales: dict[str, float] | None = None
+    # Navigation: the scene sampler's ranges (e.g. only long movable boxes, for a curriculum); None
+    # keeps the defaults that every evaluation uses. Its half_width and goal_x must match the corridor.
+    scene: SceneConfig | None = None
 
 
 def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
@@ -40,11 +44,17 @@ def build_env(cfg: EnvConfig, seed: int) -> ProbeEnv:
     if cfg.task == "navigation":
         if not cfg.difficulty:
             raise ValueError("env.difficulty: navigation needs at least one difficulty")
-        task = Navigation(difficulty=tuple(cfg.difficulty), corridor=CorridorConfig(goal_x=cfg.goal_x), gains=gains,
-                          dr=dr, time_limit=cfg.time_limit, reward_scales=cfg.reward_scales)
+        corridor = CorridorConfig(goal_x=cfg.goal_x)
+        if cfg.scene is not None and (cfg.scene.half_width, cfg.scene.goal_x) != (corridor.half_width, corridor.goal_x):
+            raise ValueError(f"env.scene: half_width {cfg.scene.half_width} and goal_x {cfg.scene.goal_x} must be the "
+                             f"corridor's ({corridor.half_width}, env.goal_x = {corridor.goal_x})")
+        task = Navigation(difficulty=tuple(cfg.difficulty), corridor=corridor, gains=gains, dr=dr,
+                          time_limit=cfg.time_limit, reward_scales=cfg.reward_scales, scene_config=cfg.scene)
     else:
         from probe.envs.arena import Corridor
 
+        if cfg.scene is not None:
+            raise ValueError("env.scene: locomotion samples its scenes with the defaults; leave it unset")
         if cfg.difficulty and len(cfg.difficulty) != 1:
             raise ValueError("env.difficulty: locomotion takes one difficulty (or none for flat ground)")
         arena = Corridor(config=CorridorConfig(goal_x=cfg.goal_x)) if cfg.difficulty else None
