@@ -32,6 +32,7 @@ from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_ma
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
+from probe.orm.mirror_average import average_poses
 from probe.orm.slots import first_contact_order, permute_slots
 from probe.orm.streaming import native_bf16_ok
 from probe.policies.trainer import git_commit
@@ -165,9 +166,15 @@ def make_lr_scheduler(optim: torch.optim.Optimizer, cfg: Config, total_steps: in
 
 @torch.no_grad()
 def validate(orm, loss_fn, batches, max_len: int) -> dict:
-    """Loss terms (weighted by trajectories) and t_final metrics over ``batches`` of validation data."""
+    """Loss terms (weighted by trajectories) and t_final metrics over ``batches`` of validation data.
+
+    ``iou_final_mirrored`` is the IoU of the mirror-averaged estimate (each trajectory and its
+    reflection about y = 0, the second answer reflected back and averaged), which is how
+    ``eval_benchmark_cpu`` streams the ORM; the other metrics are the model's own answer.
+    """
     orm.eval()
-    sums, n_traj, ious, xs, ys = {}, 0, [], [], []
+    mirror = MirrorCorridor(1.0)
+    sums, n_traj, ious, ious_m, xs, ys = {}, 0, [], [], [], []
     for batch in batches:
         batch = _crop(batch, max_len)
         out = loss_fn(batch)
@@ -176,6 +183,7 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
         for k in ("loss_contact", "loss_static", "loss_pose", "loss_size"):
             sums[k] = sums.get(k, 0.0) + n * float(out[k])
         pred = orm(batch.copy())["orm"]
+        back = orm(mirror(batch.clone()))["orm"]
         ob = batch["obstacles"]
         contact, mask = ob["contact"].bool() & batch["mask"][..., None], batch["mask"]
         perm = first_contact_order(contact, mask)[..., : pred["pose"].shape[-2]]  # the model's N first touched
@@ -187,11 +195,16 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
         ious.append(fm.iou[ok])
         xs.append(fm.x[ok])
         ys.append(fm.y[ok])
+        # Reflection keeps the order of first contacts, so slot k is the same obstacle in both answers.
+        averaged = torch.cat([average_poses(pred["pose"], back["pose"] * mirror.planar_sign),
+                              (pred["size"] + back["size"]) / 2], -1)
+        ious_m.append(metrics_at_final(averaged, truth, contact).iou[ok])
     orm.train()
     res = {k: v / max(n_traj, 1) for k, v in sums.items()}
     res["loss"] = sum(res.values())
     iou = np.concatenate(ious) if ious else np.zeros(0)
     res.update({"iou_final": float(np.nanmean(iou)) if iou.size else float("nan"),
+                "iou_final_mirrored": float(np.nanmean(np.concatenate(ious_m))) if iou.size else float("nan"),
                 "x_error_final": float(np.nanmean(np.concatenate(xs))) if iou.size else float("nan"),
                 "y_error_final": float(np.nanmean(np.concatenate(ys))) if iou.size else float("nan"),
                 "n_obstacles": int(iou.size)})

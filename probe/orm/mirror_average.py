@@ -27,13 +27,22 @@ from .model import ORM, ORMNet
 from .normalization import wrap_angle, wrap_normalized_angle
 from .streaming import StepwiseModule, StreamingORM
 
-__all__ = ["MirrorAveragedStream"]
+__all__ = ["MirrorAveragedStream", "average_poses"]
 
 _JOINT_CHANNELS = ("joint_pos", "joint_vel", "joint_torque")
 
 
 def _midpoint(a: torch.Tensor, b: torch.Tensor, wrap) -> torch.Tensor:
     return wrap(a + wrap(b - a) / 2)
+
+
+def average_poses(a: torch.Tensor, b: torch.Tensor, wrap=wrap_angle) -> torch.Tensor:
+    """The average of two planar poses (..., 3): mean x and y, yaw at the midpoint on the circle.
+
+    ``b`` must already be in ``a``'s frame (the reflected answer reflected back); ``wrap`` is
+    :func:`~probe.orm.normalization.wrap_angle` for radians, ``wrap_normalized_angle`` for yaw / π.
+    """
+    return torch.cat([(a[..., :2] + b[..., :2]) / 2, _midpoint(a[..., 2:], b[..., 2:], wrap)], -1)
 
 
 class MirrorAveragedStream(StepwiseModule):
@@ -113,8 +122,7 @@ class MirrorAveragedStream(StepwiseModule):
             return (v[:B] + v[B:]) / 2
 
         def mean_pose(v: torch.Tensor, wrap) -> torch.Tensor:  # (2B, N, 3) → (B, N, 3)
-            a, b = v[:B], v[B:] * self.planar_sign  # b reflected back
-            return torch.cat([(a[..., :2] + b[..., :2]) / 2, _midpoint(a[..., 2:], b[..., 2:], wrap)], -1)
+            return average_poses(v[:B], v[B:] * self.planar_sign, wrap)  # the second reflected back
 
         return (mean(contact), mean(static), mean_pose(pose, wrap_angle), mean(size),
                 mean_pose(pose_n, wrap_normalized_angle), mean(size_n))

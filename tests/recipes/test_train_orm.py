@@ -5,6 +5,7 @@ import warnings
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from probe.orm import ORM, ORMCheckpointError, ORMConfig, ORMLoss, load_orm_checkpoint
 from probe.data import TrajectoryDataset
@@ -81,6 +82,46 @@ def test_whole_split_validation_weights_every_trajectory_alike():
     assert whole["loss"] == pytest.approx(sum(singles) / len(singles), rel=1e-5)
     again = validate(orm, loss_fn, ds.batches(3), 10_000)
     assert all(again[k] == whole[k] for k in ("loss_contact", "loss_static", "loss_pose", "loss_size", "n_obstacles"))
+
+
+class _BoxStub(torch.nn.Module):
+    """Stand-in ORM: every slot at every step is the box (x, y, yaw, 0.4, 1.0), either fixed
+    (``pose``) or 1.2 m ahead of the robot along x, at its y and yaw (``pose=None``, which
+    commutes with the reflection)."""
+
+    def __init__(self, pose=None, n_slots=3):
+        super().__init__()
+        self.pose, self.n_slots = pose, n_slots
+
+    def forward(self, td):
+        b, t = td.batch_size
+        if self.pose is None:
+            pose = td["pose"] + torch.tensor([1.2, 0.0, 0.0])
+        else:
+            pose = torch.tensor(self.pose).expand(b, t, 3)
+        pose = pose[:, :, None].expand(b, t, self.n_slots, 3)
+        size = torch.tensor([0.4, 1.0]).expand(b, t, self.n_slots, 2)
+        td.set("orm", TensorDict({"pose": pose, "size": size}, [b, t]))
+        return td
+
+
+def test_mirrored_validation_averages_each_answer_with_its_reflection():
+    ds = TrajectoryDataset(FIXTURE)
+    batches = list(ds.batches(3))
+    for b in batches:  # the fixture's robot touches nothing: give obstacle 0 a contact window
+        b["obstacles", "contact"][:, 5:20, 0] = 1
+    loss_fn = ORMLoss(ORM(TINY))
+    # A fixed answer (1.2, 0.3, 0.2) and its reflection (1.2, -0.3, -0.2) average to (1.2, 0, 0).
+    off_centre = validate(_BoxStub((1.2, 0.3, 0.2)), loss_fn, batches, 10_000)
+    centred = validate(_BoxStub((1.2, 0.0, 0.0)), loss_fn, batches, 10_000)
+    assert off_centre["n_obstacles"] == len(ds)
+    assert off_centre["iou_final"] != pytest.approx(centred["iou_final"])
+    assert off_centre["iou_final_mirrored"] == pytest.approx(centred["iou_final"], abs=1e-6)
+    assert centred["iou_final_mirrored"] == pytest.approx(centred["iou_final"], abs=1e-6)
+    # An answer that reflects with the input is its own mirror average.
+    equivariant = validate(_BoxStub(None), loss_fn, batches, 10_000)
+    assert equivariant["iou_final"] > 0.05
+    assert equivariant["iou_final_mirrored"] == pytest.approx(equivariant["iou_final"], abs=1e-6)
 
 
 def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
