@@ -93,7 +93,8 @@ class MirrorCorridor(Transform):
         if len(batch) not in (1, 2):
             raise ValueError(f"MirrorCorridor expects a batch [B, T] or [T], got {list(batch)}")
         n = batch[0] if len(batch) == 2 else 1
-        flip = torch.rand(n) < self.prob  # (B,)
+        # prob 1 (validation's mirror average) draws nothing, so it leaves the global RNG alone.
+        flip = torch.ones(n, dtype=torch.bool) if self.prob >= 1.0 else torch.rand(n) < self.prob  # (B,)
         if not bool(flip.any()):
             return tensordict
         rows = flip.nonzero().squeeze(-1)

@@ -41,8 +41,10 @@ def test_reflects_every_key_and_is_an_involution():
     assert td["command"][0, 0].tolist() == pytest.approx([0.3, 0.2, -0.1])
     assert td["obstacles", "pose"][0, 0, 1].tolist() == pytest.approx([2.0, 0.4, -0.3])
     assert td["obstacles", "size"][0, 0, 1].tolist() == pytest.approx([0.4, 1.2])
+    before = torch.get_rng_state()
     MirrorCorridor(prob=1.0)(td)
     assert (td == _batch()).all()
+    assert torch.equal(torch.get_rng_state(), before)  # prob 1 draws nothing
     untouched = _batch()
     MirrorCorridor(prob=0.0)(untouched)
     assert (untouched == _batch()).all()
