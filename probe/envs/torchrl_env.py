@@ -96,7 +96,7 @@ class ProbeEnv(EnvBase):
         self.action = np.zeros((b, 12))
         self.prev_action = np.zeros((b, 12))
         self.prev_joint_vel = np.zeros((b, 12))
-        self.prev_box_xy = np.zeros((b, s, 2))
+        self.prev_box_pose = np.zeros((b, s, 3))
         self.blowup_count = 0
         self._queued = {}
         self._is_loco = isinstance(task, Locomotion)
@@ -161,7 +161,7 @@ class ProbeEnv(EnvBase):
             for i in np.flatnonzero(mask):
                 self.command[i] = self.task.sample_command(self.random_states[i])
         if self.n_slots:
-            self.prev_box_xy[mask] = self.sim.read()["box_pose"][mask, :, :2]
+            self.prev_box_pose[mask] = self.sim.read()["box_pose"][mask]
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -196,18 +196,21 @@ class ProbeEnv(EnvBase):
         self.phase = (self.phase + self.gait_frequency * self.dt) % 1.0
         self._push()
         read = self.sim.read()
+        box_pose_prev = self.prev_box_pose
         if self.n_slots:
-            xy = read["box_pose"][..., :2]
-            touched = self.tracker.update(read["robot_box_force"], read["box_box_force"], xy, self.prev_box_xy,
-                                          self.sim.start_box_xy, self.sim.present, self.sim.static)
-            self.prev_box_xy = xy
+            touched = self.tracker.update(read["robot_box_force"], read["box_box_force"], read["box_pose"][..., :2],
+                                          box_pose_prev[..., :2], self.sim.start_box_xy, self.sim.present,
+                                          self.sim.static)
+            self.prev_box_pose = read["box_pose"]
         else:
             touched = np.zeros((self.num_envs, 0), bool)
         reached, timed_out, fallen = self._status(read)
         inputs = RewardInputs(read=read, command=self.command, action=self.action, prev_action=self.prev_action,
                               prev_joint_vel=self.prev_joint_vel, dt=self.dt,
                               goal_x=getattr(self.task, "goal_x", 3.4), reached_goal=reached, timed_out=timed_out,
-                              fell=fallen)
+                              fell=fallen, box_pose_prev=box_pose_prev, box_size=self.sim.box_size,
+                              box_movable=self.sim.present & ~self.sim.static,
+                              half_width=getattr(self.task, "half_width", 1.0))
         reward, terms = compute_rewards(self.task.reward_terms, self.task.reward_scales, inputs)
         if self._is_loco:
             self._resample_commands()
