@@ -9,7 +9,8 @@ goal or T_max. ``metrics.json`` maps each policy id to ``{easy, medium, hard}``,
 of episodes that pass the first static box (the movable one when there is none) on its +y side,
 a measure of how the policies' habits differ (paper §IV-C, navigation-policy bias), ``push_share``:
 the share of episodes with a movable box that moved it more than 0.1 m (pushing through against going
-around), and
+around), ``mean_passage_gain``: how much wider (m) the free passage beside the movable box became at
+best, by turning it or pushing it aside, and
 ``success_by_movable_length``: success per bin of the movable box's length across the corridor,
 where the long boxes that jam against the static row show up.
 
@@ -29,7 +30,9 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from probe.checkpoint import atomic_write_json, save_checkpoint
 from probe.config import ConfigError
+from probe.envs.arena import CorridorConfig
 from probe.envs.factory import EnvConfig
+from probe.envs.rewards import free_passage
 from probe.envs.scenes import SCENE_KINDS
 from probe.policies.locomotion import load_locomotion_policy
 from probe.policies.navigation import load_navigation_policy
@@ -75,12 +78,15 @@ def success_by_length(success: torch.Tensor, length: torch.Tensor, edges=MOVABLE
     return out
 
 
-def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = True) -> dict[str, torch.Tensor]:
+def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = True,
+                 half_width: float = CorridorConfig().half_width) -> dict[str, torch.Tensor]:
     """Runs every env of the batch once, in lockstep, to its first end. Per-episode tensors, each (B,):
     ``success``, ``fell``, ``touched`` (bool), ``t_goal`` (s, NaN unless reached), ``side`` (1 passed
     the reference box on its +y side, 0 on its -y side, NaN not passed), ``movable_length`` (m) and
     ``movable_shift`` (m, the movable box's largest planar distance from its start while the episode
-    ran); the last two are NaN without a movable box. ``scene`` (B, S, 5): each box's start pose and
+    ran) and ``passage_gain`` (m, the widest free passage beside the movable box reached while the
+    episode ran, less the one at its start: :func:`probe.envs.rewards.free_passage`, what unjamming a
+    Hard scene opens); the last three are NaN without a movable box. ``scene`` (B, S, 5): each box's start pose and
     size (x, y, yaw, w, l), which identifies the scenes."""
     b = env.batch_size[0]
     active = torch.ones(b, dtype=torch.bool)
@@ -101,6 +107,10 @@ def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = Tr
     movable_length = torch.where(has_movable, ob["size"][:, 0, 1], torch.nan)
     movable_start = ob["pose"][:, 0, :2]
     movable_shift = torch.zeros(b)
+    movable = (present & ~static).numpy()
+    size = ob["size"].numpy()
+    passage_start = torch.from_numpy(free_passage(ob["pose"].numpy(), size, movable, half_width))
+    passage_best = passage_start.clone()
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(exploration):
         for step in range(max_steps):
@@ -110,6 +120,8 @@ def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = Tr
             touched |= active & nxt["obstacles", "touched"].any(-1)
             shift = (nxt["obstacles", "pose"][:, 0, :2] - movable_start).norm(dim=-1)
             movable_shift = torch.where(active, torch.maximum(movable_shift, shift), movable_shift)
+            passage = torch.from_numpy(free_passage(nxt["obstacles", "pose"].numpy(), size, movable, half_width))
+            passage_best = torch.where(active, torch.maximum(passage_best, passage), passage_best)
             passing = active & has_box & torch.isnan(side) & (nxt["pose"][:, 0] > ref_xy[:, 0])
             side = torch.where(passing, (nxt["pose"][:, 1] > ref_xy[:, 1]).float(), side)
             success |= done & nxt["success"].squeeze(-1)
@@ -122,6 +134,7 @@ def run_episodes(env, actor, max_steps: int, dt: float, deterministic: bool = Tr
     return {"success": success, "fell": fell, "touched": touched, "t_goal": t_goal, "side": side,
             "movable_length": movable_length,
             "movable_shift": torch.where(has_movable, movable_shift, torch.nan),
+            "passage_gain": torch.where(has_movable, (passage_best - passage_start).float(), torch.nan),
             "scene": torch.cat([ob["pose"], ob["size"]], -1)}
 
 
@@ -136,6 +149,7 @@ def summarize(episodes: dict[str, torch.Tensor]) -> dict:
             "fall_rate": float(episodes["fell"].float().mean()),
             "left_pass_share": float(side[passed].mean()) if passed.any() else None,
             "push_share": float((shift[with_movable] > PUSHED).float().mean()) if with_movable.any() else None,
+            "mean_passage_gain": float(episodes["passage_gain"][with_movable].mean()) if with_movable.any() else None,
             "success_by_movable_length": success_by_length(success, episodes["movable_length"]),
             "episodes": success.shape[0]}
 

@@ -76,12 +76,12 @@ def test_summarize_reads_the_per_episode_tensors():
     episodes = {"success": torch.tensor([True, False]), "fell": torch.tensor([False, True]),
                 "touched": torch.tensor([True, False]), "t_goal": torch.tensor([10.0, float("nan")]),
                 "side": torch.tensor([1.0, float("nan")]), "movable_length": torch.tensor([0.6, float("nan")]),
-                "movable_shift": torch.tensor([0.3, float("nan")])}
+                "movable_shift": torch.tensor([0.3, float("nan")]), "passage_gain": torch.tensor([0.25, float("nan")])}
     stats = summarize(episodes)
     assert stats["success_rate"] == 0.5 and stats["interaction_rate"] == 0.5 and stats["fall_rate"] == 0.5
     assert stats["mean_time_to_goal"] == 10.0 and stats["left_pass_share"] == 1.0 and stats["episodes"] == 2
     # Only the first scene has a movable box, and it went 0.3 m > 0.1 m: pushed.
-    assert stats["push_share"] == 1.0
+    assert stats["push_share"] == 1.0 and stats["mean_passage_gain"] == 0.25
     assert stats["success_by_movable_length"]["0.4-0.8"] == {"success_rate": 1.0, "episodes": 1}
 
 
