@@ -93,7 +93,7 @@ RECIPES: tuple[Recipe, ...] = (
     Recipe("train_navigation", configs=("train_navigation_cpu_1", "train_navigation_cpu_2", "train_navigation_cpu_3",
                                          "train_navigation_cpu_2_stage2",
                                          "train_navigation_cpu_3_stage2", "train_navigation_cpu_solo",
-                                         "train_navigation_cpu_clearance",
+                                         "train_navigation_cpu_clearance", "train_navigation_cpu_oracle",
                                          "train_navigation_large_1"),
            summary="PPO for a navigation policy pi_nav over the frozen pi_loc (resumable)"),
     Recipe("collect", configs=("collect_cpu", "collect_large"),

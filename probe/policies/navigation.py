@@ -7,7 +7,8 @@ static one changes the robot's motion over seconds, not within 40 ms, so the str
 and makes the network (and every stored frame) 10× smaller, which is what lets it train on a CPU.
 
 The critic is privileged: it also reads the boxes' ground truth (present, static, pose, size,
-touched), which the actor never sees — the deployed policy stays blind.
+touched), which the actor never sees — the deployed policy stays blind. (``privileged_actor``
+builds an oracle whose actor reads them too: a diagnostic, never shipped.)
 
 Keys: ``nav_obs`` (8) from :class:`~probe.policies.hierarchy.NavigationEnv`; ``nav_history``
 (75 · 8) from :class:`StridedHistory`; ``nav_critic_obs`` (600 + 8 S); action ``command`` (3) in
@@ -37,6 +38,10 @@ class NavPolicyConfig:
     actor_hidden: list[int] = field(default_factory=lambda: [256, 128])
     critic_hidden: list[int] = field(default_factory=lambda: [256, 128])
     init_log_std: float = -0.5
+    # Diagnostic oracle: the actor reads ``nav_critic_obs`` (history and the boxes' ground truth) like
+    # the critic. It measures what a policy that knows the scene can solve within the same budget; it
+    # is not the paper's blind π_nav, so collection and shipping refuse it.
+    privileged_actor: bool = False
 
     @property
     def n_taps(self) -> int:
@@ -134,14 +139,16 @@ class NavPolicy(nn.Module):
         super().__init__()
         self.config, self.n_slots = cfg, n_slots
         inputs = cfg.n_taps * NAV_OBS_DIM
-        self.actor_net = MLP(in_features=inputs, out_features=3, num_cells=cfg.actor_hidden, activation_class=nn.ELU)
+        actor_key, actor_inputs = ("nav_critic_obs", inputs + 8 * n_slots) if cfg.privileged_actor \
+            else ("nav_history", inputs)
+        self.actor_net = MLP(in_features=actor_inputs, out_features=3, num_cells=cfg.actor_hidden, activation_class=nn.ELU)
         last = [m for m in self.actor_net.modules() if isinstance(m, nn.Linear)][-1]
         nn.init.uniform_(last.weight, -1e-3, 1e-3)
         nn.init.zeros_(last.bias)
         self.scale_net = AddStateIndependentNormalScale(3, init_value=cfg.init_log_std)
         self.critic_net = MLP(in_features=inputs + 8 * n_slots, out_features=1, num_cells=cfg.critic_hidden,
                               activation_class=nn.ELU)
-        mean = TensorDictModule(self.actor_net, in_keys=["nav_history"], out_keys=["nav_mean"])
+        mean = TensorDictModule(self.actor_net, in_keys=[actor_key], out_keys=["nav_mean"])
         scale = TensorDictModule(self.scale_net, in_keys=["nav_mean"], out_keys=["loc", "scale"])
         self.actor = ProbabilisticActor(
             TensorDictSequential(mean, scale), in_keys=["loc", "scale"], out_keys=["command"],
