@@ -100,6 +100,9 @@ class ProbeEnv(EnvBase):
         self.blowup_count = 0
         self._queued = {}
         self._is_loco = isinstance(task, Locomotion)
+        # Corridor geometry for the reward, read once (locomotion tasks have no goal or walls of their own).
+        self._goal_x = getattr(task, "goal_x", 3.4)
+        self._half_width = getattr(task, "half_width", 1.0)
         self._make_specs()
         self._set_seed(seed)
 
@@ -207,10 +210,10 @@ class ProbeEnv(EnvBase):
         reached, timed_out, fallen = self._status(read)
         inputs = RewardInputs(read=read, command=self.command, action=self.action, prev_action=self.prev_action,
                               prev_joint_vel=self.prev_joint_vel, dt=self.dt,
-                              goal_x=getattr(self.task, "goal_x", 3.4), reached_goal=reached, timed_out=timed_out,
+                              goal_x=self._goal_x, reached_goal=reached, timed_out=timed_out,
                               fell=fallen, box_pose_prev=box_pose_prev, box_size=self.sim.box_size,
                               box_movable=self.sim.present & ~self.sim.static,
-                              half_width=getattr(self.task, "half_width", 1.0))
+                              half_width=self._half_width)
         reward, terms = compute_rewards(self.task.reward_terms, self.task.reward_scales, inputs)
         if self._is_loco:
             self._resample_commands()
