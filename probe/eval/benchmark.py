@@ -330,6 +330,49 @@ def score_episode(category: str, touched, true_boxes, present, static, predictio
     return records, {"perm": perm, "window": window, "unassigned": unassigned}
 
 
+#: An offline estimator: a saved episode → (boxes (T, K, 5), static_logit (T, K)), slot k = k-th touched.
+OfflineEstimator = Callable[[EpisodeRecord], tuple]
+
+
+def score_saved_episodes(paths: Sequence[str | Path], extra: Mapping[str, OfflineEstimator] | None = None,
+                         ) -> dict[str, list[dict]]:
+    """Table I records of saved benchmark episodes, without running the simulator again.
+
+    Scores, with :func:`score_episode`, every estimator whose predictions the episodes hold, and
+    each ``extra`` one, computed from the episode. An extra estimator may be a different model run
+    on ``record.inputs``, or a post-processing of ``record.predictions``. It must be causal: its
+    answer at frame t may use only frames up to t.
+
+    Args:
+        paths: ``.npz`` files written by ``eval_benchmark`` with ``keep_episodes``
+            (:class:`~probe.eval.figures.EpisodeRecord`).
+        extra: name → ``fn(record) → (boxes (T, K, 5), static_logit (T, K))``.
+    Returns:
+        estimator name → records of :func:`~probe.eval.tables.records_from_final`, each with
+        ``scene`` (the benchmark index), ``difficulty`` and ``static_pred`` / ``static_correct``,
+        ready for :func:`~probe.eval.tables.summarise`.
+    """
+    extra = dict(extra or {})
+    out: dict[str, list[dict]] = {}
+    for path in paths:
+        rec = EpisodeRecord.load(path)
+        clash = sorted(set(extra) & set(rec.predictions))
+        if clash:
+            raise ValueError(f"{path}: extra estimators {clash} have the names of estimators saved in the episode")
+        preds = {k: (v["boxes"], v["static_logit"]) for k, v in rec.predictions.items()}
+        preds.update({name: fn(rec) for name, fn in extra.items()})
+        # The saved contact windows stand in for the touch flags: a window runs from the box's first
+        # touch to the last touch of any box, so the windows of the windows are the windows.
+        records, _ = score_episode(_CATEGORY[rec.difficulty], rec.window, rec.true_boxes, rec.present, rec.static,
+                                   preds)
+        scene = int(rec.scene[-1])  # scene_key(...)[-1] is the benchmark index
+        for name, rs in records.items():
+            for r in rs:
+                r.update(scene=scene, difficulty=rec.difficulty)
+            out.setdefault(name, []).extend(rs)
+    return out
+
+
 # ----------------------------------------------------------------------------- running
 @dataclass
 class BenchmarkResult:

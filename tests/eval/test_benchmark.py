@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from probe.config import load_config
+from probe.envs.labels import contact_windows
 from probe.eval.benchmark import (
     EVAL_SCENE_TAG,
     BenchmarkConfig,
@@ -19,6 +20,7 @@ from probe.eval.benchmark import (
     evaluate,
     scene_key,
     score_episode,
+    score_saved_episodes,
     write_result,
 )
 from probe.eval.figures import EpisodeRecord
@@ -88,6 +90,32 @@ def test_obstacles_beyond_an_estimators_slots_are_unassigned():
     assert recs["one"][0]["static_correct"] is False
     with pytest.raises(ValueError, match=r"predictions\['bad'\]"):
         score_episode("Hard", touched, true, present, static, {"bad": (np.zeros((T, 2, 4)), np.zeros((T, 2)))})
+
+
+def test_saved_episodes_rescore_like_the_run_and_take_offline_estimators(tmp_path):
+    touched, true, present, static = _scene()
+    T = touched.shape[0]
+    boxes = np.zeros((T, 2, 5))
+    boxes[:, 0] = true[:, 2]
+    boxes[:, 1] = true[:, 0]                                   # both exact
+    logit = np.tile([5.0, -5.0], (T, 1))
+    window = contact_windows(touched)
+    rec = EpisodeRecord(difficulty="hard", scene=scene_key(3000, "hard", 7), dt=0.04, robot_pose=np.zeros((T, 3)),
+                        true_boxes=true, present=present, static=static, window=window, perm=np.array([2, 0, 1]),
+                        predictions={"orm": {"boxes": boxes, "contact_logit": np.zeros((T, 2)), "static_logit": logit}})
+    path = rec.save(tmp_path / "hard_0007.npz")
+
+    def shifted(r):  # the saved answer 0.2 m further along x
+        return r.predictions["orm"]["boxes"] + np.array([0.2, 0, 0, 0, 0]), r.predictions["orm"]["static_logit"]
+
+    out = score_saved_episodes([path], {"shifted": shifted})
+    direct, _ = score_episode("Hard", touched, true, present, static, {"orm": (boxes, logit)})
+    assert out["orm"] == [dict(r, scene=7, difficulty="hard") for r in direct["orm"]]  # windows give the touches' records
+    # 0.4 m deep boxes 0.2 m apart along x: overlap 0.2 × l, union 0.6 × l, IoU 1/3; x error 0.2.
+    assert [r["iou"] for r in out["shifted"]] == pytest.approx([1 / 3, 1 / 3])
+    assert [r["x"] for r in out["shifted"]] == pytest.approx([0.2, 0.2])
+    with pytest.raises(ValueError, match=r"hard_0007.npz: extra estimators \['orm'\]"):
+        score_saved_episodes([path], {"orm": shifted})
 
 
 # ----------------------------------------------------------------------------- seeds, controllers
