@@ -334,8 +334,8 @@ def score_episode(category: str, touched, true_boxes, present, static, predictio
 OfflineEstimator = Callable[[EpisodeRecord], tuple]
 
 
-def score_saved_episodes(paths: Sequence[str | Path], extra: Mapping[str, OfflineEstimator] | None = None,
-                         ) -> dict[str, list[dict]]:
+def score_saved_episodes(paths: Sequence[str | Path],
+                         extra: Mapping[str, OfflineEstimator] | None = None) -> dict[str, list[dict]]:
     """Table I records of saved benchmark episodes, without running the simulator again.
 
     Scores, with :func:`score_episode`, every estimator whose predictions the episodes hold, and
