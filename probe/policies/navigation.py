@@ -139,14 +139,15 @@ class NavPolicy(nn.Module):
         super().__init__()
         self.config, self.n_slots = cfg, n_slots
         inputs = cfg.n_taps * NAV_OBS_DIM
-        actor_key, actor_inputs = ("nav_critic_obs", inputs + 8 * n_slots) if cfg.privileged_actor \
+        critic_inputs = inputs + 8 * n_slots  # nav_critic_obs: the history and 8 ground-truth values per box
+        actor_key, actor_inputs = ("nav_critic_obs", critic_inputs) if cfg.privileged_actor \
             else ("nav_history", inputs)
         self.actor_net = MLP(in_features=actor_inputs, out_features=3, num_cells=cfg.actor_hidden, activation_class=nn.ELU)
         last = [m for m in self.actor_net.modules() if isinstance(m, nn.Linear)][-1]
         nn.init.uniform_(last.weight, -1e-3, 1e-3)
         nn.init.zeros_(last.bias)
         self.scale_net = AddStateIndependentNormalScale(3, init_value=cfg.init_log_std)
-        self.critic_net = MLP(in_features=inputs + 8 * n_slots, out_features=1, num_cells=cfg.critic_hidden,
+        self.critic_net = MLP(in_features=critic_inputs, out_features=1, num_cells=cfg.critic_hidden,
                               activation_class=nn.ELU)
         mean = TensorDictModule(self.actor_net, in_keys=[actor_key], out_keys=["nav_mean"])
         scale = TensorDictModule(self.scale_net, in_keys=["nav_mean"], out_keys=["loc", "scale"])
