@@ -32,7 +32,7 @@ from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_ma
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
-from probe.orm.mirror_average import average_poses
+from probe.orm.mirror_average import combine_looks
 from probe.orm.slots import first_contact_order, permute_slots
 from probe.orm.streaming import native_bf16_ok
 from probe.policies.trainer import git_commit
@@ -49,6 +49,10 @@ class LossWeights:
     # 5·0.25² ≈ 0.31 against y's 10, so x errors barely count unless raised here.
     alpha_pose: tuple[float, float, float] = (5.0, 10.0, 20.0)
     alpha_size: float = 3.0
+    # Several box hypotheses per slot (orm.n_hypotheses > 1): weight of the term that teaches the
+    # scores which box wins, and the share of the pose and size terms left to the boxes that did not.
+    alpha_hypothesis: float = 1.0
+    hypothesis_epsilon: float = 0.05
 
 
 @dataclass
@@ -98,6 +102,11 @@ class Config:
     # init_from may have fewer blocks than orm.n_layers: the extra ones are appended as the
     # identity, so the deeper model starts out computing what the checkpoint did.
     init_deepen: bool = False
+    # init_from may have one box hypothesis per slot where orm.n_hypotheses > 1: each box starts as
+    # the checkpoint's, shifted across the corridor by multiples of init_hypothesis_spread (m),
+    # and the unshifted one is chosen (probe.orm.load_orm_checkpoint(split_hypotheses=True)).
+    init_split_hypotheses: bool = False
+    init_hypothesis_spread: float = 0.3
     grad_clip: float = 1.0
     # Validation batches sampled per epoch; 0: the whole validation split once, in order of length
     # (deterministic, so epochs and runs compare exactly).
@@ -180,10 +189,11 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
         out = loss_fn(batch)
         n = batch.shape[0]
         n_traj += n
-        for k in ("loss_contact", "loss_static", "loss_pose", "loss_size"):
+        for k in loss_terms(out):
             sums[k] = sums.get(k, 0.0) + n * float(out[k])
-        pred = orm(batch.copy())["orm"]
-        back = orm(mirror(batch.clone()))["orm"]
+        looks = [orm(b) for b in (batch.copy(), mirror(batch.clone()))]
+        own, reflected = ([td.get(k) for k in orm.out_keys] for td in looks)
+        pred = looks[0]["orm"]
         ob = batch["obstacles"]
         contact, mask = ob["contact"].bool() & batch["mask"][..., None], batch["mask"]
         perm = first_contact_order(contact, mask)[..., : pred["pose"].shape[-2]]  # the model's N first touched
@@ -196,8 +206,8 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
         xs.append(fm.x[ok])
         ys.append(fm.y[ok])
         # Reflection keeps the order of first contacts, so slot k is the same obstacle in both answers.
-        averaged = torch.cat([average_poses(pred["pose"], back["pose"] * mirror.planar_sign),
-                              (pred["size"] + back["size"]) / 2], -1)
+        _, _, pose_m, size_m, _, _ = combine_looks(own, reflected, orm.config)
+        averaged = torch.cat([pose_m, size_m], -1)
         ious_m.append(metrics_at_final(averaged, truth, contact).iou[ok])
     orm.train()
     res = {k: v / max(n_traj, 1) for k, v in sums.items()}
@@ -209,6 +219,11 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
                 "y_error_final": float(np.nanmean(np.concatenate(ys))) if iou.size else float("nan"),
                 "n_obstacles": int(iou.size)})
     return res
+
+
+def loss_terms(losses) -> list[str]:
+    """The ``loss_*`` entries of an ORMLoss output, which the objective sums."""
+    return [k for k in losses.keys() if k.startswith("loss_")]
 
 
 def _val_data(cfg: Config, val_rb, val_ds):
@@ -252,7 +267,9 @@ def main(cfg: Config) -> None:
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
     orm = ORM(cfg.orm)
     if cfg.init_from:
-        orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen).state_dict())
+        orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen,
+                                                split_hypotheses=cfg.init_split_hypotheses,
+                                                hypothesis_spread=cfg.init_hypothesis_spread).state_dict())
     loss_fn = ORMLoss(orm, **asdict(cfg.loss))
     optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
@@ -321,7 +338,7 @@ def main(cfg: Config) -> None:
         for i in bar:
             batch = _crop(train_rb.sample(), cfg.max_len)
             out = loss_fn(batch)
-            loss = out["loss_contact"] + out["loss_static"] + out["loss_pose"] + out["loss_size"]
+            loss = sum(out[k] for k in loss_terms(out))
             optim.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(orm.parameters(), cfg.grad_clip)

@@ -266,7 +266,7 @@ class _ORMEstimator(_Estimator):
             self.stream.reset()  # mask-free fast path
         elif bool(is_init.any()):
             self.stream.reset(is_init)
-        contact, static, pose, size, _, _ = self.stream.step(*(frame.get(c) for c in self.channels))
+        contact, static, pose, size = self.stream.step(*(frame.get(c) for c in self.channels))[:4]
         return contact, static, torch.cat([pose, size], -1)
 
 

@@ -16,8 +16,8 @@ import torch
 
 from probe.checkpoint import atomic_torch_save
 
-from .config import ORMConfig
-from .model import ORM, ORMNet
+from .config import N_BOX, N_TARGETS, ORMConfig
+from .model import HYPOTHESIS_OUT_KEYS, ORM, ORMNet
 from probe.errors import UserError
 
 __all__ = ["ORMCheckpointError", "save_orm_checkpoint", "load_orm_checkpoint", "read_orm_checkpoint"]
@@ -95,6 +95,8 @@ def load_orm_checkpoint(
     *,
     map_location: str | torch.device = "cpu",
     deepen: bool = False,
+    split_hypotheses: bool = False,
+    hypothesis_spread: float = 0.3,
 ) -> ORM:
     """Builds an :class:`ORM` from ``path``.
 
@@ -107,6 +109,12 @@ def load_orm_checkpoint(
         deepen: ``config.n_layers`` may exceed the file's; its blocks fill the first layers
             and the rest are appended as the identity (:meth:`ORMBlock.zero_residual_`), so
             the deeper net computes exactly what the file's did (warm-starting a larger model).
+        split_hypotheses: ``config.n_hypotheses`` may exceed the file's single hypothesis:
+            every box of a slot starts as the file's box, box k > 0 shifted across the corridor
+            by ``hypothesis_spread`` (m) times 1, −1, 2, −2, ... (the winner-takes-all loss only
+            trains a box that wins somewhere, so identical boxes would never separate), and the
+            scores start at 0. The first, unshifted box is then the estimate, and the net starts
+            out computing what the file's did.
     Returns:
         the ORM (in train mode, as after construction), with the saved keys.
     """
@@ -114,25 +122,34 @@ def load_orm_checkpoint(
     saved: ORMConfig = payload["config"]
     if payload.get("input_set") != saved.input_set:
         raise ORMCheckpointError(f"{path}: field 'input_set' = {payload.get('input_set')!r} disagrees with its config's {saved.input_set!r}")
+    if (deepen or split_hypotheses) and config is None:
+        raise ValueError("load_orm_checkpoint(deepen=True or split_hypotheses=True) needs the target config")
+    ignored = set()
+    state = payload["state_dict"]
+    if split_hypotheses:
+        if saved.n_hypotheses != 1:
+            raise ORMCheckpointError(f"{path}: checkpoint field 'n_hypotheses' = {saved.n_hypotheses}; "
+                                     "split_hypotheses starts from a single-hypothesis model")
+        state = _split_decoder(path, state, config, hypothesis_spread)
+        ignored.add("n_hypotheses")
     if deepen:
-        if config is None:
-            raise ValueError("load_orm_checkpoint(deepen=True) needs the target config (its n_layers)")
         if saved.n_layers > config.n_layers:
             raise ORMCheckpointError(f"{path}: checkpoint field 'n_layers' = {saved.n_layers} exceeds the config's "
                                      f"{config.n_layers}; deepen only adds blocks")
-        diffs = [d for d in saved.mismatches(config) if d[0] != "n_layers"]
-    else:
-        diffs = saved.mismatches(config) if config is not None else []
+        ignored.add("n_layers")
+    diffs = [d for d in saved.mismatches(config) if d[0] not in ignored] if config is not None else []
     if diffs:
         name, have, want = diffs[0]
         more = f" (and {len(diffs) - 1} more: {[d[0] for d in diffs[1:]]})" if len(diffs) > 1 else ""
         raise ORMCheckpointError(f"{path}: checkpoint field {name!r} = {have!r} does not match the config's {want!r}{more}")
     cfg = config if config is not None else saved
-    out_keys = payload.get("out_keys")
-    orm = ORM(cfg, in_keys=_keys_from_lists(payload["in_keys"]), out_keys=_keys_from_lists(out_keys) if out_keys else None)
+    out_keys = _keys_from_lists(payload["out_keys"]) if payload.get("out_keys") else None
+    if out_keys is not None and split_hypotheses:
+        out_keys = out_keys + list(HYPOTHESIS_OUT_KEYS)
+    orm = ORM(cfg, in_keys=_keys_from_lists(payload["in_keys"]), out_keys=out_keys)
     try:
         if deepen:
-            missing, unexpected = orm.module.load_state_dict(payload["state_dict"], strict=False)
+            missing, unexpected = orm.module.load_state_dict(state, strict=False)
             added = {f"blocks.{i}." for i in range(saved.n_layers, cfg.n_layers)}
             stray = [k for k in missing if not any(k.startswith(a) for a in added)]
             if stray or unexpected:
@@ -140,7 +157,29 @@ def load_orm_checkpoint(
             for blk in orm.module.blocks[saved.n_layers:]:
                 blk.zero_residual_()
         else:
-            orm.module.load_state_dict(payload["state_dict"], strict=True)
+            orm.module.load_state_dict(state, strict=True)
     except RuntimeError as err:
         raise ORMCheckpointError(f"{path}: weights do not fit the config: {err}") from err
     return orm.to(map_location)
+
+
+def _split_decoder(path, state: Mapping[str, torch.Tensor], config: ORMConfig, spread: float) -> dict[str, torch.Tensor]:
+    """A single-hypothesis state dict with its decoder output layer widened to ``config.n_hypotheses``
+    boxes per slot (see ``load_orm_checkpoint(split_hypotheses=True)``)."""
+    K, N, W = config.n_hypotheses, config.n_slots, config.slot_width
+    state = dict(state)
+    w_old, b_old = state["decoder.2.weight"], state["decoder.2.bias"]
+    if w_old.shape[0] != N * N_TARGETS:
+        raise ORMCheckpointError(f"{path}: decoder output has {w_old.shape[0]} rows, expected {N * N_TARGETS} "
+                                 f"({N} slots of one hypothesis)")
+    w_old, b_old = w_old.view(N, N_TARGETS, -1), b_old.view(N, N_TARGETS)
+    w, b = w_old.new_zeros(N, W, w_old.shape[-1]), b_old.new_zeros(N, W)
+    w[:, :2], b[:, :2] = w_old[:, :2], b_old[:, :2]
+    y_scale = config.target_pose_scale[1]
+    for k in range(K):
+        rows = slice(2 + N_BOX * k, 2 + N_BOX * (k + 1))
+        w[:, rows], b[:, rows] = w_old[:, 2:], b_old[:, 2:]
+        shift = ((k + 1) // 2) * (1 if k % 2 else -1) * spread  # 0, +s, −s, +2s, ...
+        b[:, rows.start + 1] += shift * y_scale
+    state["decoder.2.weight"], state["decoder.2.bias"] = w.flatten(0, 1), b.flatten()
+    return state

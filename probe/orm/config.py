@@ -14,6 +14,7 @@ __all__ = [
     "CHANNELS",
     "CHANNEL_DIMS",
     "INPUT_SETS",
+    "N_BOX",
     "N_TARGETS",
     "ORMConfig",
     "GO1_Q_DEFAULT",
@@ -35,8 +36,10 @@ INPUT_SETS: dict[str, tuple[str, ...]] = {
     "E": ("joint_torque", "pose"),
 }
 
-#: Per obstacle slot the decoder emits (contact, static, x, y, yaw, w, l).
+#: Per obstacle slot a single-hypothesis decoder emits (contact, static, x, y, yaw, w, l).
 N_TARGETS = 7
+#: Coordinates of one box hypothesis: (x, y, yaw, w, l).
+N_BOX = 5
 
 # Fields that change how a network is trained or run but not what its weights mean; a
 # checkpoint may be loaded under a config that differs in these.
@@ -60,6 +63,12 @@ class ORMConfig:
         n_layers: Transformer blocks. n_heads: attention heads. d_ff: feed-forward width.
         decoder_hidden: hidden width of the two-layer MLP decoder.
         n_slots: obstacle slots ``N_max``.
+        n_hypotheses: box hypotheses per slot ``K``. 1 is the paper's head: one (x, y, yaw,
+            w, l) per slot, regressed by squared error. With K > 1 each slot also scores its K
+            boxes, and the loss trains only the best one (winner-takes-all, :class:`~probe.orm.ORMLoss`):
+            where the history cannot tell two places apart (the side of a static box behind a
+            pushed one) K boxes can each commit to one, where a single regressed box settles
+            between them and overlaps neither. The estimate is the best-scored box.
         context: training context in steps (25 Hz); attention never looks further back,
             which is also the streaming window.
         dropout: residual and attention dropout in training.
@@ -83,6 +92,7 @@ class ORMConfig:
     d_ff: int = 2048
     decoder_hidden: int = 512
     n_slots: int = 3
+    n_hypotheses: int = 1
     context: int = 1500
     dropout: float = 0.0
     rope_base: float = 10000.0
@@ -100,7 +110,7 @@ class ORMConfig:
             raise ValueError(
                 f"input_set must be one of {sorted(INPUT_SETS)}, got {self.input_set!r}"
             )
-        for name in ("d_model", "n_layers", "n_heads", "d_ff", "decoder_hidden", "n_slots", "context"):
+        for name in ("d_model", "n_layers", "n_heads", "d_ff", "decoder_hidden", "n_slots", "n_hypotheses", "context"):
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -144,6 +154,12 @@ class ORMConfig:
     def in_features(self) -> int:
         """Width of the concatenated, normalised input vector."""
         return sum(CHANNEL_DIMS[c] for c in self.channels)
+
+    @property
+    def slot_width(self) -> int:
+        """Decoder outputs per slot: contact, static, K boxes and (K > 1) K box scores."""
+        K = self.n_hypotheses
+        return 2 + N_BOX * K + (K if K > 1 else 0)
 
     @property
     def head_dim(self) -> int:

@@ -27,6 +27,16 @@ system that a slot has become meaningful. The default therefore scores the conta
 of every slot (touched, untouched and absent) at every valid step, averaged over the
 valid steps; the other terms stay masked by the window as in the paper.
 
+Several box hypotheses per slot (``n_hypotheses`` K > 1, :class:`~probe.orm.ORMConfig`):
+the pose and size terms score each of the K boxes as above, ``e_k`` = its weighted squared
+error, and train the best one — winner-takes-all, the multiple-hypothesis loss of Rupprecht
+et al. (ICCV 2017), relaxed so that the others keep a small share ``ε`` and none is left
+untrained: ``(1 − ε)·e_win + ε/(K − 1)·Σ_{k≠win} e_k``. Squared error alone regresses the
+conditional mean, which for a box that sits on one of two sides is a box on neither; the
+winner instead follows one side. A fifth term teaches the scores which box wins,
+``α_hypothesis · CE(scores, win)``, window-masked like the others, and the estimate is the
+best-scored box.
+
 Slots: labels are reordered by first contact before scoring (see :mod:`probe.orm.slots`).
 """
 from __future__ import annotations
@@ -59,8 +69,9 @@ def _coord_weights(value: float | Sequence[float], n: int, name: str) -> torch.T
 
 class ORMLoss(LossModule):
     """ORM loss: returns a TensorDict with ``loss_contact``, ``loss_static``, ``loss_pose``,
-    ``loss_size`` (scalars, already weighted; the trainer sums them) and ``n_touched``
-    (mean number of touched obstacles per trajectory, detached, for logging).
+    ``loss_size`` (scalars, already weighted; the trainer sums every ``loss_*`` entry), with
+    several hypotheses also ``loss_hypothesis``, and ``n_touched`` (mean number of touched
+    obstacles per trajectory, detached, for logging).
 
     Input: a trajectory TensorDict of batch ``[..., T]`` with the data-contract keys; if
     ``orm`` is given it is run first (on a shallow copy) to produce the predictions,
@@ -74,6 +85,9 @@ class ORMLoss(LossModule):
             or 3 per-coordinate weights. alpha_size: float (× MSE over w, l) or 2 weights.
         contact_over_trajectory: score contact at every valid step (True) or only inside
             each obstacle's window (False, the equation read literally).
+        alpha_hypothesis: weight of the score term (``n_hypotheses`` > 1 only).
+        hypothesis_epsilon: share ``ε`` of the pose and size terms spread over the boxes
+            that did not win, in [0, 1) (``n_hypotheses`` > 1 only).
         reorder_slots: reorder labels by first contact (idempotent; False if the data
             pipeline already did).
 
@@ -102,6 +116,8 @@ class ORMLoss(LossModule):
             pose_norm, size_norm: predictions in normalised units (..., T, N, 3 / 2).
             contact, static: bool labels (..., T, N). pose, size: physical labels (..., T, N, 3 / 2).
             mask: bool valid steps (..., T).
+            box_hypotheses, hypothesis_logit: (..., T, N, K, 5) normalised boxes and (..., T, N, K)
+                scores (``n_hypotheses`` > 1 only).
         """
 
         contact_logit: NestedKey = ("orm", "contact_logit")
@@ -113,6 +129,8 @@ class ORMLoss(LossModule):
         pose: NestedKey = ("obstacles", "pose")
         size: NestedKey = ("obstacles", "size")
         mask: NestedKey = "mask"
+        box_hypotheses: NestedKey = ("orm", "box_hypotheses")
+        hypothesis_logit: NestedKey = ("orm", "hypothesis_logit")
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -129,6 +147,8 @@ class ORMLoss(LossModule):
         alpha_size: float | Sequence[float] = 3.0,
         contact_over_trajectory: bool = True,
         reorder_slots: bool = True,
+        alpha_hypothesis: float = 1.0,
+        hypothesis_epsilon: float = 0.05,
     ) -> None:
         super().__init__()
         self.orm = orm
@@ -139,6 +159,13 @@ class ORMLoss(LossModule):
         self.register_buffer("alpha_size", _coord_weights(alpha_size, 2, "alpha_size"))
         self.contact_over_trajectory = bool(contact_over_trajectory)
         self.reorder_slots = bool(reorder_slots)
+        if not 0.0 <= hypothesis_epsilon < 1.0:
+            raise ValueError(f"hypothesis_epsilon must be in [0, 1), got {hypothesis_epsilon!r}")
+        self.alpha_hypothesis = float(alpha_hypothesis)
+        self.hypothesis_epsilon = float(hypothesis_epsilon)
+        self.n_hypotheses = self.config.n_hypotheses
+        if self.n_hypotheses > 1:
+            self.out_keys = self.out_keys[:4] + ["loss_hypothesis"] + self.out_keys[4:]
         self._in_keys = None
 
     @property
@@ -157,7 +184,10 @@ class ORMLoss(LossModule):
             if self.orm is not None:
                 keys = list(self.orm.in_keys) + keys
             else:
-                keys = [k.contact_logit, k.static_logit, k.pose_norm, k.size_norm] + keys
+                preds = [k.contact_logit, k.static_logit, k.pose_norm, k.size_norm]
+                if self.n_hypotheses > 1:
+                    preds += [k.box_hypotheses, k.hypothesis_logit]
+                keys = preds + keys
             self._in_keys = keys
         return self._in_keys
 
@@ -221,10 +251,21 @@ class ORMLoss(LossModule):
         pose_t, size_t = normalize_targets(
             torch.where(win_f, pose, 0.0).to(pose_norm.dtype), torch.where(win_f, size, 0.0).to(size_norm.dtype), self.config
         )
-        e_pose = pose_norm - pose_t
-        e_pose = torch.cat([e_pose[..., :2], wrap_normalized_angle(e_pose[..., 2:3])], dim=-1)
-        pose_sq = (e_pose.square() * self.alpha_pose).sum(-1)
-        size_sq = ((size_norm - size_t).square() * self.alpha_size).sum(-1)
+        hypothesis_term = None
+        if self.n_hypotheses == 1:
+            pose_sq, size_sq = self._squared_errors(pose_norm, size_norm, pose_t, size_t)
+        else:
+            K = self.n_hypotheses
+            boxes = self._get(td, k.box_hypotheses, lead_T + (N, K, 5), "box_hypotheses")
+            logits = self._get(td, k.hypothesis_logit, lead_T + (N, K), "hypothesis_logit")
+            pose_k, size_k = self._squared_errors(boxes[..., :3], boxes[..., 3:], pose_t.unsqueeze(-2), size_t.unsqueeze(-2))
+            best = (pose_k + size_k).detach().argmin(-1)  # (..., T, N): the winning box
+            won = F.one_hot(best, K).to(pose_k.dtype)
+            eps = self.hypothesis_epsilon
+            share = won * (1.0 - eps) + (1.0 - won) * (eps / (K - 1))
+            pose_sq, size_sq = (pose_k * share).sum(-1), (size_k * share).sum(-1)
+            ce = F.cross_entropy(logits.flatten(0, -2), best.flatten(), reduction="none").view(best.shape)
+            hypothesis_term = window_sum(ce)
         bce_static = F.binary_cross_entropy_with_logits(static_logit, static.to(static_logit.dtype), reduction="none")
         bce_contact = F.binary_cross_entropy_with_logits(contact_logit, contact.to(contact_logit.dtype), reduction="none")
 
@@ -234,13 +275,19 @@ class ORMLoss(LossModule):
         else:
             contact_term = window_sum(bce_contact)
 
-        return TensorDict(
-            {
-                "loss_contact": self.alpha_contact * contact_term.mean(),
-                "loss_static": self.alpha_static * window_sum(bce_static).mean(),
-                "loss_pose": window_sum(pose_sq).mean(),
-                "loss_size": window_sum(size_sq).mean(),
-                "n_touched": (n_win > 0).sum(-1).to(pose_norm.dtype).mean().detach(),
-            },
-            batch_size=[],
-        )
+        out = {
+            "loss_contact": self.alpha_contact * contact_term.mean(),
+            "loss_static": self.alpha_static * window_sum(bce_static).mean(),
+            "loss_pose": window_sum(pose_sq).mean(),
+            "loss_size": window_sum(size_sq).mean(),
+        }
+        if hypothesis_term is not None:
+            out["loss_hypothesis"] = self.alpha_hypothesis * hypothesis_term.mean()
+        out["n_touched"] = (n_win > 0).sum(-1).to(pose_norm.dtype).mean().detach()
+        return TensorDict(out, batch_size=[])
+
+    def _squared_errors(self, pose_norm, size_norm, pose_t, size_t) -> tuple[torch.Tensor, torch.Tensor]:
+        """Weighted squared errors of normalised poses (..., 3) and sizes (..., 2) → (...), (...); yaw wrapped."""
+        e_pose = pose_norm - pose_t
+        e_pose = torch.cat([e_pose[..., :2], wrap_normalized_angle(e_pose[..., 2:3])], dim=-1)
+        return (e_pose.square() * self.alpha_pose).sum(-1), ((size_norm - size_t).square() * self.alpha_size).sum(-1)

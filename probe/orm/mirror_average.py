@@ -15,6 +15,12 @@ answer reflected back, i.e. (x, −y, −yaw) for poses):
 * contact and static logits, x, y, sizes: the mean ``(a + b) / 2``;
 * yaw: the midpoint on the circle, ``a + wrap(b − a) / 2`` wrapped, so that ±π averages to π
   rather than 0 (in units of π for the normalised pose).
+
+With several box hypotheses per slot (``n_hypotheses`` > 1) averaging the two estimates
+would bring back the in-between box that the hypotheses exist to avoid, when the two looks
+commit to different sides. The box is instead the most probable of the 2K (each look's
+softmax over its own scores), averaged as above with the other look's hypothesis nearest to
+it: the same rule for both looks, so the result stays equivariant.
 """
 from __future__ import annotations
 
@@ -23,11 +29,12 @@ from typing import Sequence
 import torch
 from tensordict.utils import NestedKey
 
+from .config import ORMConfig
 from .model import ORM, ORMNet
-from .normalization import wrap_angle, wrap_normalized_angle
+from .normalization import denormalize_targets, wrap_angle, wrap_normalized_angle
 from .streaming import StepwiseModule, StreamingORM
 
-__all__ = ["MirrorAveragedStream", "average_poses"]
+__all__ = ["MirrorAveragedStream", "average_poses", "combine_hypotheses", "combine_looks"]
 
 _JOINT_CHANNELS = ("joint_pos", "joint_vel", "joint_torque")
 
@@ -43,6 +50,55 @@ def average_poses(a: torch.Tensor, b: torch.Tensor, wrap=wrap_angle) -> torch.Te
     :func:`~probe.orm.normalization.wrap_angle` for radians, ``wrap_normalized_angle`` for yaw / π.
     """
     return torch.cat([(a[..., :2] + b[..., :2]) / 2, _midpoint(a[..., 2:], b[..., 2:], wrap)], -1)
+
+
+def _average_boxes(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Mean of two normalised boxes (..., 5), yaw at the midpoint."""
+    return torch.cat([average_poses(a[..., :3], b[..., :3], wrap_normalized_angle), (a[..., 3:] + b[..., 3:]) / 2], -1)
+
+
+def combine_hypotheses(boxes_a: torch.Tensor, logits_a: torch.Tensor, boxes_b: torch.Tensor,
+                       logits_b: torch.Tensor) -> torch.Tensor:
+    """One normalised box per slot from two looks' hypotheses: (..., K, 5) and (..., K) each → (..., 5).
+
+    The most probable of the 2K boxes (softmax within each look), averaged with the other
+    look's box nearest to it (squared distance in normalised units, yaw wrapped). ``b``
+    must already be in ``a``'s frame.
+    """
+    K = boxes_a.shape[-2]
+    cand = torch.cat([boxes_a, boxes_b], -2)  # (..., 2K, 5)
+    prob = torch.cat([logits_a.softmax(-1), logits_b.softmax(-1)], -1)  # (..., 2K)
+    best = prob.argmax(-1)  # (..., )
+    pick = best[..., None, None].expand(*cand.shape[:-2], 1, cand.shape[-1])
+    chosen = cand.gather(-2, pick)  # (..., 1, 5)
+    other = torch.where((best < K)[..., None, None], boxes_b, boxes_a)  # (..., K, 5)
+    diff = other - chosen
+    diff = torch.cat([diff[..., :2], wrap_normalized_angle(diff[..., 2:3]), diff[..., 3:]], -1)
+    near = diff.square().sum(-1).argmin(-1)  # (..., )
+    partner = other.gather(-2, near[..., None, None].expand(*other.shape[:-2], 1, other.shape[-1]))
+    return _average_boxes(chosen, partner).squeeze(-2)
+
+
+def combine_looks(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor], config: ORMConfig) -> tuple[torch.Tensor, ...]:
+    """The mirror-averaged estimate from a model's outputs on streams (``a``) and on their
+    reflections (``b``, as the model returned them: in the reflected frame).
+
+    ``a``, ``b``: the outputs of :class:`~probe.orm.ORMNet` (six, or eight with hypotheses),
+    any batch shape. Returns the six outputs (contact and static logits, pose, size,
+    pose_norm, size_norm), in ``a``'s frame.
+    """
+    contact = (a[0] + b[0]) / 2
+    static = (a[1] + b[1]) / 2
+    if config.n_hypotheses == 1:
+        sign = torch.tensor([1.0, -1.0, -1.0], dtype=a[2].dtype, device=a[2].device)
+        pose = average_poses(a[2], b[2] * sign, wrap_angle)
+        pose_n = average_poses(a[4], b[4] * sign, wrap_normalized_angle)
+        return contact, static, pose, (a[3] + b[3]) / 2, pose_n, (a[5] + b[5]) / 2
+    sign = torch.tensor([1.0, -1.0, -1.0, 1.0, 1.0], dtype=a[6].dtype, device=a[6].device)
+    box = combine_hypotheses(a[6], a[7], b[6] * sign, b[7])
+    pose_n, size_n = box[..., :3], box[..., 3:]
+    pose, size = denormalize_targets(pose_n, size_n, config)
+    return contact, static, pose, size, pose_n, size_n
 
 
 class MirrorAveragedStream(StepwiseModule):
@@ -84,7 +140,8 @@ class MirrorAveragedStream(StepwiseModule):
         self.stream = StreamingORM(orm, 2 * batch_size, reset_key=None, in_keys=in_keys, out_keys=out_keys,
                                    **stream_kwargs)
         self.batch_size = batch_size
-        self.in_keys, self.out_keys, self.reset_key = self.stream.in_keys, self.stream.out_keys, reset_key
+        # The six estimate keys: hypotheses of the two looks are combined, not returned.
+        self.in_keys, self.out_keys, self.reset_key = self.stream.in_keys, self.stream.out_keys[:6], reset_key
         self.config = self.stream.config
         self.register_buffer("joint_index", joint_index, persistent=False)
         self.register_buffer("joint_sign", joint_sign, persistent=False)
@@ -110,19 +167,11 @@ class MirrorAveragedStream(StepwiseModule):
         self.stream.reset(torch.cat([mask, mask]))
 
     def step(self, *channels: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """One step for every stream: channels (B, d_c) → the six ORM outputs with batch (B,)."""
+        """One step for every stream: channels (B, d_c) → the six estimate outputs with batch (B,)."""
         names = self.config.channels
         if len(channels) != len(names):
             raise ValueError(f"expected {len(names)} input channels {names}, got {len(channels)}")
         both = [torch.cat([c, self._reflect(n, c)]) for n, c in zip(names, channels)]
-        contact, static, pose, size, pose_n, size_n = self.stream.step(*both)  # batch (2B,)
+        out = self.stream.step(*both)  # batch (2B,)
         B = self.batch_size
-
-        def mean(v: torch.Tensor) -> torch.Tensor:
-            return (v[:B] + v[B:]) / 2
-
-        def mean_pose(v: torch.Tensor, wrap) -> torch.Tensor:  # (2B, N, 3) → (B, N, 3)
-            return average_poses(v[:B], v[B:] * self.planar_sign, wrap)  # the second reflected back
-
-        return (mean(contact), mean(static), mean_pose(pose, wrap_angle), mean(size),
-                mean_pose(pose_n, wrap_normalized_angle), mean(size_n))
+        return combine_looks([o[:B] for o in out], [o[B:] for o in out], self.config)

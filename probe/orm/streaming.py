@@ -50,8 +50,8 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from .config import CHANNEL_DIMS, N_TARGETS
-from .model import DEFAULT_OUT_KEYS, ORM, ORMNet
+from .config import CHANNEL_DIMS
+from .model import ORM, ORMNet, out_keys_for, split_decoder_output
 from .normalization import wrap_angle
 
 __all__ = ["StepwiseModule", "StreamingORM", "native_bf16_ok", "resolve_precision"]
@@ -193,7 +193,7 @@ class StreamingORM(StepwiseModule):
             faster at both sizes than one thread (``benchmarks/orm.py``, ``_1t`` rows).
         reset_key: key of a (B,) or (B, 1) bool reset flag, or None.
         in_keys, out_keys: default to those of ``orm`` (an ``ORM``) or the channel names and
-            :data:`~probe.orm.DEFAULT_OUT_KEYS` (an ``ORMNet``).
+            :func:`~probe.orm.model.out_keys_for` its config (an ``ORMNet``).
 
     Examples:
         >>> import torch
@@ -247,11 +247,11 @@ class StreamingORM(StepwiseModule):
         if in_keys is None:
             in_keys = list(orm.in_keys) if isinstance(orm, ORM) else list(cfg.channels)
         if out_keys is None:
-            out_keys = list(orm.out_keys) if isinstance(orm, ORM) else list(DEFAULT_OUT_KEYS)
+            out_keys = list(orm.out_keys) if isinstance(orm, ORM) else list(out_keys_for(cfg))
         if len(in_keys) != len(cfg.channels):
             raise ValueError(f"in_keys must give one key per channel {cfg.channels}, got {list(in_keys)}")
-        if len(out_keys) != len(DEFAULT_OUT_KEYS):
-            raise ValueError(f"out_keys must have {len(DEFAULT_OUT_KEYS)} entries, got {list(out_keys)}")
+        if len(out_keys) != len(out_keys_for(cfg)):
+            raise ValueError(f"out_keys must have {len(out_keys_for(cfg))} entries, got {list(out_keys)}")
         self.in_keys = list(in_keys)
         self.out_keys = list(out_keys)
         self.reset_key = reset_key
@@ -328,7 +328,8 @@ class StreamingORM(StepwiseModule):
 
     # ------------------------------------------------------------------ step
     def step(self, *channels: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """One step for every stream: channels (B, d_c) → the six ORM outputs with batch (B,)."""
+        """One step for every stream: channels (B, d_c) → the ORM's outputs with batch (B,)
+        (six, and the hypotheses and their scores with ``n_hypotheses`` > 1; as :class:`ORMNet`)."""
         cfg, B = self.config, self.batch_size
         if len(channels) != len(cfg.channels):
             raise ValueError(f"expected {len(cfg.channels)} input channels {cfg.channels}, got {len(channels)}")
@@ -384,8 +385,8 @@ class StreamingORM(StepwiseModule):
             h = proj(a).add_(h)
             h = fc2(F.gelu(fc1(F.layer_norm(h, (d,), *ln2)), approximate="tanh")).add_(h)
         u = F.gelu(self._dec1(F.layer_norm(h, (d,), *self._ln_f)), approximate="tanh")
-        raw = self._dec2(u).view(B, cfg.n_slots, N_TARGETS)
-        phys = raw[..., 2:] * self._out_scale  # (B, N, 5): x, y, yaw, w, l
+        contact, static, box, boxes, logits = split_decoder_output(self._dec2(u).view(B, cfg.n_slots, cfg.slot_width), cfg)
+        phys = box * self._out_scale  # (B, N, 5): x, y, yaw, w, l
         yaw = phys.select(-1, 2)
         yaw.copy_(wrap_angle(yaw))
 
@@ -396,7 +397,8 @@ class StreamingORM(StepwiseModule):
             if self._since_partial >= C:  # every reset stream has refilled its window
                 self._since_partial = None
                 self.attn_bias.zero_()
-        return raw[..., 0], raw[..., 1], phys[..., :3], phys[..., 3:], raw[..., 2:5], raw[..., 5:]
+        out = (contact, static, phys[..., :3], phys[..., 3:], box[..., :3], box[..., 3:])
+        return out if boxes is None else out + (boxes, logits)
 
     @torch.inference_mode()
     def prefill(self, *channels: torch.Tensor) -> tuple[torch.Tensor, ...]:

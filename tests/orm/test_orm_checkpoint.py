@@ -95,3 +95,30 @@ def test_not_a_checkpoint(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"junk")
     with pytest.raises(ORMCheckpointError, match="junk.pt"):
         load_orm_checkpoint(tmp_path / "junk.pt")
+
+
+def test_split_hypotheses_starts_as_the_single_box(saved, tiny_config):
+    orm, path = saved
+    split = load_orm_checkpoint(path, tiny_config(input_set="C", n_hypotheses=3), split_hypotheses=True,
+                                hypothesis_spread=0.25)
+    assert split.out_keys[-2:] == [("orm", "box_hypotheses"), ("orm", "hypothesis_logit")]
+    td = TensorDict({"joint_pos": torch.randn(2, 6, 12), "joint_vel": torch.randn(2, 6, 12),
+                     "obs": {"tau": torch.randn(2, 6, 12)}}, [2, 6])
+    with torch.no_grad():
+        a, b = orm.eval()(td.clone()), split.eval()(td.clone())
+    for key in orm.out_keys:  # the first, unshifted box is chosen: the same estimate
+        assert torch.equal(a[key], b[key])
+    boxes = b["orm", "box_hypotheses"]
+    want = torch.cat([a["orm", "pose_norm"], a["orm", "size_norm"]], -1)
+    for k, dy in enumerate((0.0, 0.25, -0.25)):  # shifted across the corridor, nothing else
+        assert torch.allclose(boxes[..., k, :], want + torch.tensor([0.0, dy, 0.0, 0.0, 0.0]), atol=1e-6)
+    assert torch.equal(b["orm", "hypothesis_logit"], torch.zeros(2, 6, 3, 3))
+    with pytest.raises(ValueError, match="needs the target config"):
+        load_orm_checkpoint(path, split_hypotheses=True)
+
+
+def test_split_hypotheses_needs_a_single_hypothesis_file(tiny_config, tmp_path):
+    path = save_orm_checkpoint(tmp_path / "orm.pt", ORM(tiny_config(input_set="C", n_hypotheses=2)))
+    with pytest.raises(ORMCheckpointError, match="'n_hypotheses' = 2") as err:
+        load_orm_checkpoint(path, tiny_config(input_set="C", n_hypotheses=3), split_hypotheses=True)
+    assert str(path) in str(err.value)

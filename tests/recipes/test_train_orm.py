@@ -7,7 +7,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from probe.orm import ORM, ORMCheckpointError, ORMConfig, ORMLoss, load_orm_checkpoint
+from probe.orm import (DEFAULT_OUT_KEYS, ORM, ORMCheckpointError, ORMConfig, ORMLoss, load_orm_checkpoint,
+                       normalize_targets, save_orm_checkpoint)
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
 import recipes.train_orm as train_orm
@@ -89,9 +90,12 @@ class _BoxStub(torch.nn.Module):
     (``pose``) or 1.2 m ahead of the robot along x, at its y and yaw (``pose=None``, which
     commutes with the reflection)."""
 
+    out_keys = list(DEFAULT_OUT_KEYS)
+
     def __init__(self, pose=None, n_slots=3):
         super().__init__()
         self.pose, self.n_slots = pose, n_slots
+        self.config = ORMConfig(n_slots=n_slots)
 
     def forward(self, td):
         b, t = td.batch_size
@@ -101,7 +105,10 @@ class _BoxStub(torch.nn.Module):
             pose = torch.tensor(self.pose).expand(b, t, 3)
         pose = pose[:, :, None].expand(b, t, self.n_slots, 3)
         size = torch.tensor([0.4, 1.0]).expand(b, t, self.n_slots, 2)
-        td.set("orm", TensorDict({"pose": pose, "size": size}, [b, t]))
+        pose_n, size_n = normalize_targets(pose, size, self.config)
+        zeros = torch.zeros(b, t, self.n_slots)
+        td.set("orm", TensorDict({"contact_logit": zeros, "static_logit": zeros, "pose": pose, "size": size,
+                                  "pose_norm": pose_n, "size_norm": size_n}, [b, t]))
         return td
 
 
@@ -267,3 +274,19 @@ def test_checkpoint_every_steps_must_not_be_negative(tmp_path):
                  checkpoint_every_steps=-1, torch_threads=1)
     with pytest.raises(ValueError, match="checkpoint_every_steps"):
         main(cfg)
+
+
+def test_fine_tunes_a_single_box_checkpoint_into_hypotheses(tmp_path):
+    single = save_orm_checkpoint(tmp_path / "single.pt", ORM(TINY))
+    out = str(tmp_path / "orm")
+    multi = dataclasses.replace(TINY, n_hypotheses=2)
+    cfg = Config(output_dir=out, dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=multi, epochs=1,
+                 batch_size=2, steps_per_epoch=2, val_batches=1, torch_threads=1, init_from=str(single),
+                 init_split_hypotheses=True)
+    main(cfg)
+    meta = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["meta"]
+    assert "loss_hypothesis" in meta["validation"] and "loss_hypothesis" in meta["validation_init"]
+    assert meta["validation"]["loss"] == pytest.approx(sum(v for k, v in meta["validation"].items() if k.startswith("loss_")))
+    assert load_orm_checkpoint(os.path.join(out, "orm.pt")).config.n_hypotheses == 2
+    with pytest.raises(ORMCheckpointError, match="'n_hypotheses' = 1"):  # without the split the shapes differ
+        main(dataclasses.replace(cfg, output_dir=str(tmp_path / "x"), init_split_hypotheses=False))

@@ -1,0 +1,48 @@
+# probe run train_orm --config train_orm_cpu_hypotheses  (after the seed-5 collection:
+#   probe run collect --config collect_cpu seed=5 output_dir=data/collect_cpu_seed5 n_trajectories=5000
+#   curation.targets.multi_static=0)
+# The shipped stage-7 ORM with three box hypotheses per slot, fine-tuned by the winner-takes-all loss
+# (probe.orm.ORMLoss) on a fresh collection. Why: in Hard scenes the single box of a static obstacle
+# behind a pushed one is often placed between the corridor's two sides (the squared error's answer when
+# the history cannot tell the side; docs/results.md, "What the gap is not"); three boxes can each commit.
+# Each starts as stage 7's box, two of them shifted 0.3 m to either side, and the unshifted one is chosen
+# at the start, so the first validation is stage 7's own answer on this split.
+output_dir: outputs/train_orm_cpu_hypotheses
+seed: 0
+dataset_dir: data/collect_cpu_seed5
+selection: curated
+init_from: probe/checkpoints/orm/orm.pt
+init_split_hypotheses: true
+init_hypothesis_spread: 0.3
+orm:
+  input_set: D
+  d_model: 128
+  n_layers: 4
+  n_heads: 2
+  d_ff: 512
+  decoder_hidden: 128
+  n_slots: 3
+  n_hypotheses: 3
+  context: 1500
+  # float32: bfloat16 autocast is ~10x slower on a CPU without native bfloat16 (AVX2 only).
+  autocast_dtype: null
+loss:
+  alpha_pose: [80.0, 10.0, 20.0]
+  alpha_hypothesis: 1.0
+  hypothesis_epsilon: 0.05
+mode_oversampling:
+  direct_static: 3.0
+length_grouping: 16
+mirror_prob: 0.5
+shift_x: 0.3
+epochs: 5
+batch_size: 8
+max_len: 1500
+lr: 0.00005
+lr_schedule: cosine
+lr_min: 0.000005
+lr_warmup_steps: 100
+max_wall_minutes: 45.0
+torch_threads: 2
+resume: false
+checkpoint_every_steps: 100
