@@ -87,6 +87,10 @@ class Config:
     # count the wall time already spent.
     max_wall_minutes: float = 0.0
     lr: float = 1e-4
+    # The decoder's learning rate is lr × this. A fine-tune that adds outputs (init_split_hypotheses)
+    # starts their weights at 0: with Adam every weight moves at most ~lr a step, so at a fine-tune's
+    # small lr new scores would take thousands of steps to say anything.
+    decoder_lr_scale: float = 1.0
     # "plateau": halve the rate when the validation loss stalls (plateau_factor, plateau_patience,
     # checked once per epoch). "cosine": decay per step from lr to lr_min over epochs ×
     # steps_per_epoch, after lr_warmup_steps of linear warm-up; size `epochs` to the wall budget,
@@ -221,6 +225,19 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
     return res
 
 
+def param_groups(orm: ORM, cfg: Config) -> list[dict]:
+    """Adam's parameter groups: the decoder at ``lr × decoder_lr_scale``, the rest at ``lr`` (one
+    group when the scale is 1, as checkpoints of runs before the option hold)."""
+    if not cfg.decoder_lr_scale > 0:
+        raise ValueError(f"decoder_lr_scale must be > 0, got {cfg.decoder_lr_scale}")
+    if cfg.decoder_lr_scale == 1.0:
+        return [{"params": list(orm.parameters()), "lr": cfg.lr}]
+    decoder = list(orm.net.decoder.parameters())
+    ids = {id(p) for p in decoder}
+    return [{"params": [p for p in orm.parameters() if id(p) not in ids], "lr": cfg.lr},
+            {"params": decoder, "lr": cfg.lr * cfg.decoder_lr_scale}]
+
+
 def loss_terms(losses) -> list[str]:
     """The ``loss_*`` entries of an ORMLoss output, which the objective sums."""
     return [k for k in losses.keys() if k.startswith("loss_")]
@@ -271,7 +288,7 @@ def main(cfg: Config) -> None:
                                                 split_hypotheses=cfg.init_split_hypotheses,
                                                 hypothesis_spread=cfg.init_hypothesis_spread).state_dict())
     loss_fn = ORMLoss(orm, **asdict(cfg.loss))
-    optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
+    optim = torch.optim.Adam(param_groups(orm, cfg), lr=cfg.lr)
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     sched = make_lr_scheduler(optim, cfg, total_steps=cfg.epochs * steps_per_epoch)
     sched_per_step = cfg.lr_schedule == "cosine"  # else once per epoch, on the validation loss

@@ -5,7 +5,7 @@
 # (probe.orm.ORMLoss) on a fresh collection. Why: in Hard scenes the single box of a static obstacle
 # behind a pushed one is often placed between the corridor's two sides (the squared error's answer when
 # the history cannot tell the side; docs/results.md, "What the gap is not"); three boxes can each commit.
-# Each starts as stage 7's box, two of them shifted 0.3 m to either side, and the unshifted one is chosen
+# Each starts as stage 7's box, two of them shifted 0.5 m to either side, and the unshifted one is chosen
 # at the start, so the first validation is stage 7's own answer on this split.
 output_dir: outputs/train_orm_cpu_hypotheses
 seed: 0
@@ -13,7 +13,10 @@ dataset_dir: data/collect_cpu_seed5
 selection: curated
 init_from: probe/checkpoints/orm/orm.pt
 init_split_hypotheses: true
-init_hypothesis_spread: 0.3
+# Half a metre: the wrongly placed Hard statics sit a median 0.63 m off across the corridor. A first
+# run with 0.3 m (and the decoder at lr) left the scores flat (max probability 0.38 of 3 after two
+# epochs): boxes that close split the wins by the regression's own noise, which nothing predicts.
+init_hypothesis_spread: 0.5
 orm:
   input_set: D
   d_model: 128
@@ -39,6 +42,8 @@ epochs: 5
 batch_size: 8
 max_len: 1500
 lr: 0.00005
+# The scores start at zero and must learn from scratch; the rest is stage 7's.
+decoder_lr_scale: 10.0
 lr_schedule: cosine
 lr_min: 0.000005
 lr_warmup_steps: 100

@@ -12,7 +12,7 @@ from probe.orm import (DEFAULT_OUT_KEYS, ORM, ORMCheckpointError, ORMConfig, ORM
 from probe.data import TrajectoryDataset
 from probe.data.curation import CONTACT_MODES
 import recipes.train_orm as train_orm
-from recipes.train_orm import (Config, main, make_lr_scheduler, mode_weights, train_transform, validate,
+from recipes.train_orm import (Config, main, make_lr_scheduler, mode_weights, param_groups, train_transform, validate,
                                warn_slow_autocast)
 
 FIXTURE = os.path.join(os.path.dirname(__file__), "..", "data", "fixtures", "tiny")
@@ -290,3 +290,14 @@ def test_fine_tunes_a_single_box_checkpoint_into_hypotheses(tmp_path):
     assert load_orm_checkpoint(os.path.join(out, "orm.pt")).config.n_hypotheses == 2
     with pytest.raises(ORMCheckpointError, match="'n_hypotheses' = 1"):  # without the split the shapes differ
         main(dataclasses.replace(cfg, output_dir=str(tmp_path / "x"), init_split_hypotheses=False))
+
+
+def test_decoder_learning_rate_scale():
+    orm = ORM(TINY)
+    groups = param_groups(orm, Config(lr=1e-3, decoder_lr_scale=10.0))
+    assert [g["lr"] for g in groups] == [1e-3, pytest.approx(1e-2)]
+    assert {id(p) for p in groups[1]["params"]} == {id(p) for p in orm.net.decoder.parameters()}
+    assert sum(len(g["params"]) for g in groups) == len(list(orm.parameters()))
+    assert len(param_groups(orm, Config(lr=1e-3))) == 1  # the default: one group, as before the option
+    with pytest.raises(ValueError, match="decoder_lr_scale"):
+        param_groups(orm, Config(decoder_lr_scale=0.0))
