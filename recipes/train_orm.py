@@ -53,6 +53,7 @@ class LossWeights:
     # scores which box wins, and the share of the pose and size terms left to the boxes that did not.
     alpha_hypothesis: float = 1.0
     hypothesis_epsilon: float = 0.05
+    anchor_hypothesis: bool = False
 
 
 @dataclass

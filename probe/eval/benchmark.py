@@ -84,6 +84,8 @@ __all__ = [
     "scene_key",
     "build_benchmark_env",
     "score_episode",
+    "score_saved_episodes",
+    "orm_estimator",
     "evaluate",
     "run_fingerprint",
     "summarise_result",
@@ -371,6 +373,44 @@ def score_saved_episodes(paths: Sequence[str | Path],
                 r.update(scene=scene, difficulty=rec.difficulty)
             out.setdefault(name, []).extend(rs)
     return out
+
+
+def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:
+    """An :data:`OfflineEstimator` that runs ``orm`` (an :class:`~probe.orm.ORM` or ``ORMNet``) on a
+    saved episode's inputs, as ``eval_benchmark`` streams it online.
+
+    For comparing checkpoints on the same rollouts without simulating again: the ORM does not steer
+    the robot, so its answer on the saved inputs is the answer it would have given in the run. One
+    causal forward over the whole episode (what :class:`~probe.orm.StreamingORM` computes step by
+    step); ``mirror_average`` also runs the reflected episode and combines the two looks with
+    :func:`~probe.orm.mirror_average.combine_looks` (``eval_benchmark``'s ``mirror_average``).
+    """
+    from probe.orm import ORM
+    from probe.orm.mirror_average import combine_looks
+
+    net = (orm.module if isinstance(orm, ORM) else orm).eval()
+    cfg = net.config
+    index, sign = mirror_joint_map()
+    planar = torch.tensor([1.0, -1.0, -1.0])
+
+    def reflect(name: str, v: torch.Tensor) -> torch.Tensor:
+        return v * planar if name == "pose" else v[..., index] * sign
+
+    def estimate(record: EpisodeRecord):
+        missing = [c for c in cfg.channels if c not in record.inputs]
+        if missing:
+            raise ValueError(f"{record.source_dir}: episode {record.scene} holds no input(s) {missing} "
+                             f"(saved inputs: {sorted(record.inputs)})")
+        x = [torch.as_tensor(np.asarray(record.inputs[c]), dtype=torch.float32)[None] for c in cfg.channels]
+        with torch.no_grad():
+            own = [o[0] for o in net(*x)]
+            if mirror_average:
+                back = [o[0] for o in net(*(reflect(c, v) for c, v in zip(cfg.channels, x)))]
+                own = combine_looks(own, back, cfg)
+        _, static, pose, size = own[:4]
+        return torch.cat([pose, size], -1).numpy(), static.numpy()
+
+    return estimate
 
 
 # ----------------------------------------------------------------------------- running

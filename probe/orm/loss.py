@@ -88,6 +88,9 @@ class ORMLoss(LossModule):
         alpha_hypothesis: weight of the score term (``n_hypotheses`` > 1 only).
         hypothesis_epsilon: share ``ε`` of the pose and size terms spread over the boxes
             that did not win, in [0, 1) (``n_hypotheses`` > 1 only).
+        anchor_hypothesis: box 0 is regressed at every step, as the single box of a
+            one-hypothesis model is, whichever box wins; the others stay winner-takes-all
+            alternatives to it (``n_hypotheses`` > 1 only).
         reorder_slots: reorder labels by first contact (idempotent; False if the data
             pipeline already did).
 
@@ -149,6 +152,7 @@ class ORMLoss(LossModule):
         reorder_slots: bool = True,
         alpha_hypothesis: float = 1.0,
         hypothesis_epsilon: float = 0.05,
+        anchor_hypothesis: bool = False,
     ) -> None:
         super().__init__()
         self.orm = orm
@@ -163,6 +167,7 @@ class ORMLoss(LossModule):
             raise ValueError(f"hypothesis_epsilon must be in [0, 1), got {hypothesis_epsilon!r}")
         self.alpha_hypothesis = float(alpha_hypothesis)
         self.hypothesis_epsilon = float(hypothesis_epsilon)
+        self.anchor_hypothesis = bool(anchor_hypothesis)
         self.n_hypotheses = self.config.n_hypotheses
         if self.n_hypotheses > 1:
             self.out_keys = self.out_keys[:4] + ["loss_hypothesis"] + self.out_keys[4:]
@@ -263,6 +268,8 @@ class ORMLoss(LossModule):
             won = F.one_hot(best, K).to(pose_k.dtype)
             eps = self.hypothesis_epsilon
             share = won * (1.0 - eps) + (1.0 - won) * (eps / (K - 1))
+            if self.anchor_hypothesis:
+                share = torch.cat([torch.ones_like(share[..., :1]), share[..., 1:]], -1)
             pose_sq, size_sq = (pose_k * share).sum(-1), (size_k * share).sum(-1)
             ce = F.cross_entropy(logits.flatten(0, -2), best.flatten(), reduction="none").view(best.shape)
             hypothesis_term = window_sum(ce)

@@ -18,6 +18,7 @@ from probe.eval.benchmark import (
     ForwardCommand,
     RoundRobinNavigator,
     evaluate,
+    orm_estimator,
     scene_key,
     score_episode,
     score_saved_episodes,
@@ -358,3 +359,32 @@ def test_shipped_ablation_config_loads():
     assert path.read_text().startswith("# probe run ablation --config ablation_cpu")
     cfg = load_config(ablation.Config, path)
     assert cfg.n_slots == 2 and cfg.input_sets == ["A", "B", "C", "D", "E"]
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_orm_estimator_answers_as_the_online_stream(mirror):
+    from probe.data import mirror_joint_map
+    from probe.orm import MirrorAveragedStream, StreamingORM
+
+    torch.manual_seed(0)
+    orm = ORM(ORMConfig(d_model=16, n_layers=2, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=2, context=32)).eval()
+    T = 12
+    g = torch.Generator().manual_seed(1)
+    inputs = {c: torch.randn(T, d, generator=g).numpy() for c, d in
+              (("joint_pos", 12), ("joint_vel", 12), ("joint_torque", 12), ("pose", 3))}
+    touched, true, present, static = _scene()
+    rec = EpisodeRecord(difficulty="hard", scene=scene_key(3000, "hard", 7), dt=0.04, robot_pose=np.zeros((T, 3)),
+                        true_boxes=np.zeros((T, 3, 5)), present=present, static=static,
+                        window=np.zeros((T, 3), dtype=bool), perm=np.array([0, 1, 2]), predictions={}, inputs=inputs)
+    boxes, static_logit = orm_estimator(orm, mirror_average=mirror)(rec)
+    index, sign = mirror_joint_map()
+    stream = (MirrorAveragedStream(orm, 1, joint_index=index, joint_sign=sign, reset_key=None) if mirror
+              else StreamingORM(orm, 1, reset_key=None))
+    for t in range(T):
+        _, s, pose, size = stream.step(*(torch.as_tensor(inputs[c][t:t + 1]) for c in orm.config.channels))[:4]
+    assert boxes.shape == (T, 2, 5) and static_logit.shape == (T, 2)
+    assert np.allclose(boxes[-1], torch.cat([pose, size], -1)[0].numpy(), atol=1e-5)
+    assert np.allclose(static_logit[-1], s[0].numpy(), atol=1e-5)
+    del rec.inputs["joint_torque"]
+    with pytest.raises(ValueError, match=r"no input\(s\) \['joint_torque'\]"):
+        orm_estimator(orm)(rec)

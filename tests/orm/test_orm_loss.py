@@ -260,3 +260,17 @@ def test_hypotheses_need_their_keys_and_a_valid_epsilon():
         ORMLoss(config=cfg)(td)
     with pytest.raises(ValueError, match="hypothesis_epsilon"):
         ORMLoss(config=cfg, hypothesis_epsilon=1.0)
+
+
+def test_anchored_first_box_is_regressed_at_every_step():
+    # ε = 0 and box 0 anchored: step 0 adds box 0's whole error (10, it lost) to the winner's (0.1);
+    # at step 1 box 0 wins with 0.1 and box 1 (10) gets nothing. Mean over the window: (10.1 + 0.1) / 2.
+    from probe.orm import ORMConfig
+
+    loss = ORMLoss(config=ORMConfig(n_slots=1, n_hypotheses=2), hypothesis_epsilon=0.0, anchor_hypothesis=True)
+    td = _hypotheses_batch()
+    out = loss(td)
+    assert out["loss_pose"].item() == pytest.approx((10.1 + 0.1) / 2, rel=1e-5)
+    out["loss_pose"].backward()
+    g = td["orm", "box_hypotheses"].grad[0, :, 0, :, 1]
+    assert g[1, 1] == 0 and g[0, 0] != 0 and g[1, 0] != 0  # box 1 only learns where it wins
