@@ -52,7 +52,7 @@ class LossWeights:
     # Several box hypotheses per slot (orm.n_hypotheses > 1): weight of the term that teaches the
     # scores which box wins, and the share of the pose and size terms left to the boxes that did not.
     alpha_hypothesis: float = 1.0
-    hypothesis_epsilon: float = 0.05
+    hypothesis_epsilon: float = 0.0
     anchor_hypothesis: bool = False
 
 
@@ -89,8 +89,8 @@ class Config:
     max_wall_minutes: float = 0.0
     lr: float = 1e-4
     # The decoder's learning rate is lr × this. A fine-tune that adds outputs (init_split_hypotheses)
-    # starts their weights at 0: with Adam every weight moves at most ~lr a step, so at a fine-tune's
-    # small lr new scores would take thousands of steps to say anything.
+    # starts their weights at 0, and under Adam a weight moves by at most about lr a step: at a
+    # fine-tune's lr of 5e-5, 0.02 over a 400-step epoch.
     decoder_lr_scale: float = 1.0
     # "plateau": halve the rate when the validation loss stalls (plateau_factor, plateau_patience,
     # checked once per epoch). "cosine": decay per step from lr to lr_min over epochs ×

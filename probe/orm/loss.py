@@ -30,8 +30,10 @@ valid steps; the other terms stay masked by the window as in the paper.
 Several box hypotheses per slot (``n_hypotheses`` K > 1, :class:`~probe.orm.ORMConfig`):
 the pose and size terms score each of the K boxes as above, ``e_k`` = its weighted squared
 error, and train the best one — winner-takes-all, the multiple-hypothesis loss of Rupprecht
-et al. (ICCV 2017), relaxed so that the others keep a small share ``ε`` and none is left
-untrained: ``(1 − ε)·e_win + ε/(K − 1)·Σ_{k≠win} e_k``. Squared error alone regresses the
+et al. (ICCV 2017), optionally relaxed so that the others keep a share ``ε``:
+``(1 − ε)·e_win + ε/(K − 1)·Σ_{k≠win} e_k``. The default is ``ε = 0``: Adam scales each weight's
+step by its own gradient history, so even a small share moves a losing box about as fast as
+the winner, towards the mean of all the labels (docs/training.md §4). Squared error alone regresses the
 conditional mean, which for a box that sits on one of two sides is a box on neither; the
 winner instead follows one side. A fifth term teaches the scores which box wins,
 ``α_hypothesis · CE(scores, win)``, window-masked like the others, and the estimate is the
@@ -151,7 +153,7 @@ class ORMLoss(LossModule):
         contact_over_trajectory: bool = True,
         reorder_slots: bool = True,
         alpha_hypothesis: float = 1.0,
-        hypothesis_epsilon: float = 0.05,
+        hypothesis_epsilon: float = 0.0,
         anchor_hypothesis: bool = False,
     ) -> None:
         super().__init__()

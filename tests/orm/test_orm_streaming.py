@@ -29,11 +29,15 @@ def net(tiny_config):
     return ORMNet(tiny_config(context=16)).eval()
 
 
-def test_kv_cache_equals_full_recompute(net):
+@pytest.mark.parametrize("n_hypotheses", [1, 3])
+def test_kv_cache_equals_full_recompute(tiny_config, n_hypotheses):
+    torch.manual_seed(0)
+    net = ORMNet(tiny_config(context=16, n_hypotheses=n_hypotheses)).eval()
     xs = _inputs(net.config, 2, 16)  # T = context: plain causal attention over the whole history
     outs = _stream(StreamingORM(net, 2), xs)
     with torch.no_grad():
         full = net(*xs)
+    assert len(outs[0]) == len(full) == (6 if n_hypotheses == 1 else 8)  # with the boxes and their scores
     for t in range(16):
         assert _max_diff(outs[t], [f[:, t] for f in full]) <= ATOL, t
 
@@ -148,15 +152,3 @@ def test_bad_arguments(net):
         StreamingORM(net, 1, num_threads=0)
     with pytest.raises(ValueError, match="ORM or ORMNet"):
         StreamingORM(torch.nn.Linear(2, 2), 1)
-
-
-def test_hypotheses_stream_equals_full_recompute(tiny_config):
-    torch.manual_seed(0)
-    net = ORMNet(tiny_config(context=16, n_hypotheses=3)).eval()
-    xs = _inputs(net.config, 2, 24)
-    outs = _stream(StreamingORM(net, 2), xs)
-    with torch.no_grad():
-        full = net(*xs)
-    assert len(outs[0]) == len(full) == 8  # the six outputs, the boxes and their scores
-    for t in (0, 15, 23):
-        assert _max_diff(outs[t], [f[:, t] for f in full]) <= ATOL, t
