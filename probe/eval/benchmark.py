@@ -50,12 +50,12 @@ from typing import Callable, Literal, Mapping, Sequence
 import mujoco
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
 
 from probe.checkpoint import atomic_write_json, file_sha256
-from probe.data.augment import mirror_joint_map
+from probe.data.augment import MirrorCorridor, mirror_joint_map
 from probe.envs.factory import EnvConfig, build_env
 from probe.envs.labels import contact_windows
 from probe.envs.scenes import DIFFICULTIES
@@ -390,24 +390,19 @@ def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:
 
     net = (orm.module if isinstance(orm, ORM) else orm).eval()
     cfg = net.config
-    index, sign = mirror_joint_map()
-    planar = torch.tensor([1.0, -1.0, -1.0])
-
-    def reflect(name: str, v: torch.Tensor) -> torch.Tensor:
-        return v * planar if name == "pose" else v[..., index] * sign
+    reflect = MirrorCorridor(1.0)
 
     def estimate(record: EpisodeRecord):
         missing = [c for c in cfg.channels if c not in record.inputs]
         if missing:
             raise ValueError(f"{record.source_dir}: episode {record.scene} holds no input(s) {missing} "
                              f"(saved inputs: {sorted(record.inputs)})")
-        x = [torch.as_tensor(np.asarray(record.inputs[c]), dtype=torch.float32)[None] for c in cfg.channels]
+        td = TensorDict({c: torch.as_tensor(np.asarray(record.inputs[c]), dtype=torch.float32)[None]
+                         for c in cfg.channels}, [1, len(record.inputs[cfg.channels[0]])])
+        looks = [td, reflect(td.clone())] if mirror_average else [td]
         with torch.no_grad():
-            own = [o[0] for o in net(*x)]
-            if mirror_average:
-                back = [o[0] for o in net(*(reflect(c, v) for c, v in zip(cfg.channels, x)))]
-                own = combine_looks(own, back, cfg)
-        _, static, pose, size = own[:4]
+            outs = [[o[0] for o in net(*(look[c] for c in cfg.channels))] for look in looks]
+        _, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
         return torch.cat([pose, size], -1).numpy(), static.numpy()
 
     return estimate

@@ -68,7 +68,8 @@ class ORMConfig:
             boxes, and the loss trains only the best one (winner-takes-all, :class:`~probe.orm.ORMLoss`):
             where the history cannot tell two places apart (the side of a static box behind a
             pushed one) K boxes can each commit to one, where a single regressed box settles
-            between them and overlaps neither. The estimate is the best-scored box.
+            between them and overlaps neither. The estimate is the best-scored box. On the CPU
+            model the scores never learnt which box wins (docs/training.md §4): no gain there.
         context: training context in steps (25 Hz); attention never looks further back,
             which is also the streaming window.
         dropout: residual and attention dropout in training.
