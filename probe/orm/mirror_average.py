@@ -24,6 +24,7 @@ it: the same rule for both looks, so the result stays equivariant.
 """
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import torch
@@ -50,6 +51,12 @@ def average_poses(a: torch.Tensor, b: torch.Tensor, wrap=wrap_angle) -> torch.Te
     :func:`~probe.orm.normalization.wrap_angle` for radians, ``wrap_normalized_angle`` for yaw / π.
     """
     return torch.cat([(a[..., :2] + b[..., :2]) / 2, _midpoint(a[..., 2:], b[..., 2:], wrap)], -1)
+
+
+@functools.lru_cache(maxsize=None)
+def _reflection_sign(width: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(width,) signs reflecting (x, y, yaw[, w, l]) about y = 0; cached, since streams call it every step."""
+    return torch.tensor([1.0, -1.0, -1.0, 1.0, 1.0][:width], dtype=dtype, device=device)
 
 
 def _average_boxes(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -90,11 +97,11 @@ def combine_looks(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor], config: 
     contact = (a[0] + b[0]) / 2
     static = (a[1] + b[1]) / 2
     if config.n_hypotheses == 1:
-        sign = torch.tensor([1.0, -1.0, -1.0], dtype=a[2].dtype, device=a[2].device)
+        sign = _reflection_sign(3, a[2].dtype, a[2].device)
         pose = average_poses(a[2], b[2] * sign, wrap_angle)
         pose_n = average_poses(a[4], b[4] * sign, wrap_normalized_angle)
         return contact, static, pose, (a[3] + b[3]) / 2, pose_n, (a[5] + b[5]) / 2
-    sign = torch.tensor([1.0, -1.0, -1.0, 1.0, 1.0], dtype=a[6].dtype, device=a[6].device)
+    sign = _reflection_sign(5, a[6].dtype, a[6].device)
     box = combine_hypotheses(a[6], a[7], b[6] * sign, b[7])
     pose_n, size_n = box[..., :3], box[..., 3:]
     pose, size = denormalize_targets(pose_n, size_n, config)
