@@ -100,7 +100,7 @@ RECIPES: tuple[Recipe, ...] = (
            summary="collect, store and curate the ORM trajectory dataset (resumable; processes or Ray)"),
     Recipe("train_orm", configs=("train_orm_cpu", "train_orm_cpu_stage2", "train_orm_cpu_stage3",
                                  "train_orm_cpu_stage4", "train_orm_cpu_stage5", "train_orm_cpu_stage6",
-                                 "train_orm_cpu_stage7", "train_orm_cpu_stage8", "train_orm_cpu_hypotheses",
+                                 "train_orm_cpu_stage7", "train_orm_cpu_stage8", "train_orm_cpu_hypotheses", "train_orm_cpu_wide",
                                  "train_orm_paper"),
            summary="train the ORM on the curated trajectory dataset (resumable)"),
     Recipe("eval_benchmark", configs=("eval_benchmark_cpu", "eval_benchmark_scripted"),

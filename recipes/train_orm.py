@@ -107,6 +107,12 @@ class Config:
     # init_from may have fewer blocks than orm.n_layers: the extra ones are appended as the
     # identity, so the deeper model starts out computing what the checkpoint did.
     init_deepen: bool = False
+    # init_from may be narrower: orm.d_model an integer multiple of its d_model and orm.d_ff at least
+    # its d_ff (same heads). The wider model starts out computing what the checkpoint did, perturbed
+    # so that the copied units part (std init_widen_noise; probe.orm.widen_state_dict); the
+    # perturbation is drawn from the run's seed.
+    init_widen: bool = False
+    init_widen_noise: float = 0.01
     # init_from may have one box hypothesis per slot where orm.n_hypotheses > 1: each box starts as
     # the checkpoint's, shifted across the corridor by multiples of init_hypothesis_spread (m),
     # and the unshifted one is chosen (probe.orm.load_orm_checkpoint(split_hypotheses=True)).
@@ -286,7 +292,8 @@ def main(cfg: Config) -> None:
     orm = ORM(cfg.orm)
     if cfg.init_from:
         orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen,
-                                                split_hypotheses=cfg.init_split_hypotheses,
+                                                widen=cfg.init_widen, widen_noise=cfg.init_widen_noise,
+                                                widen_seed=cfg.seed, split_hypotheses=cfg.init_split_hypotheses,
                                                 hypothesis_spread=cfg.init_hypothesis_spread).state_dict())
     loss_fn = ORMLoss(orm, **asdict(cfg.loss))
     optim = torch.optim.Adam(param_groups(orm, cfg), lr=cfg.lr)

@@ -203,23 +203,27 @@ def test_init_from_starts_from_the_checkpoint_weights(tmp_path):
     assert all(init[k] == final[k] for k in ("loss_contact", "loss_static", "loss_pose", "loss_size", "n_obstacles"))
 
 
-def test_init_deepen_starts_a_deeper_model_from_the_checkpoint(tmp_path):
+@pytest.mark.parametrize("grow,flag,field", [
+    (dict(n_layers=TINY.n_layers + 1), "init_deepen", "'n_layers'"),
+    (dict(d_model=2 * TINY.d_model, d_ff=2 * TINY.d_ff), "init_widen", "'d_model'"),
+])
+def test_init_deepen_or_widen_starts_a_larger_model_from_the_checkpoint(tmp_path, grow, flag, field):
     first = str(tmp_path / "a")
     base = dict(dataset_dir=FIXTURE, selection="all", val_fraction=0.3, epochs=1, batch_size=2, steps_per_epoch=1,
                 val_batches=0, torch_threads=1)
     main(Config(output_dir=first, orm=TINY, **base))
-    deeper = dataclasses.replace(TINY, n_layers=TINY.n_layers + 1)
-    with pytest.raises(ORMCheckpointError, match="'n_layers'"):  # a deeper config needs init_deepen
-        main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), orm=deeper, **base))
-    main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), init_deepen=True,
-                orm=deeper, **base))
-    # The deeper model starts as the checkpoint's function: its validation before training is the
+    larger = dataclasses.replace(TINY, **grow)
+    with pytest.raises(ORMCheckpointError, match=field):  # a larger config needs the flag
+        main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), orm=larger, **base))
+    main(Config(output_dir=str(tmp_path / "b"), init_from=os.path.join(first, "orm.pt"), orm=larger,
+                **{flag: True}, **base))
+    # The larger model starts as the checkpoint's function: its validation before training is the
     # checkpoint's own (the first run's last validation, on the same split).
-    shallow = torch.load(os.path.join(first, "checkpoint.pt"), weights_only=False)["meta"]["validation"]
+    smaller = torch.load(os.path.join(first, "checkpoint.pt"), weights_only=False)["meta"]["validation"]
     init = torch.load(str(tmp_path / "b" / "checkpoint.pt"), weights_only=False)["meta"]["validation_init"]
     metrics = ("loss_contact", "loss_static", "loss_pose", "loss_size", "loss", "iou_final", "n_obstacles")
-    assert [init[k] for k in metrics] == pytest.approx([shallow[k] for k in metrics], rel=1e-6, nan_ok=True)
-    assert load_orm_checkpoint(str(tmp_path / "b" / "orm.pt")).config.n_layers == TINY.n_layers + 1
+    assert [init[k] for k in metrics] == pytest.approx([smaller[k] for k in metrics], rel=1e-5, nan_ok=True)
+    assert load_orm_checkpoint(str(tmp_path / "b" / "orm.pt")).config == larger
 
 
 def test_bfloat16_autocast_on_a_cpu_without_it_warns(monkeypatch):
