@@ -114,7 +114,8 @@ def load_orm_checkpoint(
             and the rest are appended as the identity (:meth:`ORMBlock.zero_residual_`), so
             the deeper net computes exactly what the file's did (warm-starting a larger model).
         widen: ``config.d_model`` may be an integer multiple m of the file's, and ``config.d_ff``
-            larger than the file's (same heads, so each head grows m times): the wider net
+            and ``config.decoder_hidden`` larger than the file's (same heads, so each head grows m
+            times): the wider net
             computes exactly what the file's did (:func:`widen_state_dict`). ``widen_noise`` (the
             std of the symmetry-breaking perturbation and of the new units' weights) and
             ``widen_seed`` (its generator's seed) only matter here.
@@ -144,7 +145,7 @@ def load_orm_checkpoint(
     if widen:
         state = widen_state_dict(state, saved, config, noise=widen_noise,
                                  generator=torch.Generator().manual_seed(widen_seed), path=path)
-        ignored.update(("d_model", "d_ff"))
+        ignored.update(("d_model", "d_ff", "decoder_hidden"))
     if deepen:
         if saved.n_layers > config.n_layers:
             raise ORMCheckpointError(f"{path}: checkpoint field 'n_layers' = {saved.n_layers} exceeds the config's "
@@ -203,7 +204,8 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
     """``saved``'s weights laid out for the wider ``config`` so that the net computes the same function.
 
     Function-preserving widening (after Net2WiderNet, Chen et al., ICLR 2016), for
-    ``config.d_model = m · saved.d_model`` and ``config.d_ff ≥ saved.d_ff``, same heads:
+    ``config.d_model = m · saved.d_model``, ``config.d_ff ≥ saved.d_ff`` and
+    ``config.decoder_hidden ≥ saved.decoder_hidden``, same heads:
 
     - The residual stream is the old one repeated m times. Every writer (``embed``, ``proj``,
       ``fc2``) repeats its rows, LayerNorm gains repeat (the mean and variance of a repeated
@@ -214,7 +216,7 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
       frequency (``rope_base^(−2i/hd)``); q is scaled by √m for SDPA's 1/√(m·hd). The new q
       rows are zero and the new k and v rows random, so the new pairs add nothing to the scores
       and the new value dims nothing to ``proj`` (their columns are zero) until trained.
-    - New feed-forward units have random inputs and zero outputs.
+    - New feed-forward and decoder hidden units have random inputs and zero outputs.
 
     Args:
         state: the saved net's state dict. saved, config: its config and the wider one; every
@@ -224,11 +226,13 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
         ORMCheckpointError: naming ``path`` and the field, when the sizes cannot be widened.
     """
     d0, d = saved.d_model, config.d_model
-    if d % d0 or config.n_heads != saved.n_heads or config.d_ff < saved.d_ff:
+    if d % d0 or config.n_heads != saved.n_heads or config.d_ff < saved.d_ff or config.decoder_hidden < saved.decoder_hidden:
         raise ORMCheckpointError(
             f"{path}: cannot widen d_model {d0} → {d}, n_heads {saved.n_heads} → {config.n_heads}, d_ff {saved.d_ff} → "
-            f"{config.d_ff}: widening needs d_model a multiple of the file's, the same n_heads and d_ff at least the file's")
+            f"{config.d_ff}, decoder_hidden {saved.decoder_hidden} → {config.decoder_hidden}: widening needs d_model a "
+            "multiple of the file's, the same n_heads, and d_ff and decoder_hidden at least the file's")
     m, H, hd0, ff0, ff = d // d0, saved.n_heads, saved.head_dim, saved.d_ff, config.d_ff
+    new_dec = config.decoder_hidden - saved.decoder_hidden
     g = generator if generator is not None else torch.Generator().manual_seed(0)
 
     def randn(*shape):
@@ -255,7 +259,11 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
         elif key.startswith(("ln_f.",)) or (name[0] == "blocks" and name[2] in ("ln1", "ln2")):
             out[key] = write(t)
         elif key == "decoder.0.weight":
-            out[key] = read(t)
+            out[key] = torch.cat([read(t), randn(new_dec, d)])
+        elif key == "decoder.0.bias":
+            out[key] = torch.cat([t, t.new_zeros(new_dec)])
+        elif key == "decoder.2.weight":
+            out[key] = torch.cat([t, t.new_zeros(t.shape[0], new_dec)], dim=1)
         elif name[0] == "blocks" and name[2] == "qkv":
             q, k, v = t.split(d0)
             if t.dim() == 2:
@@ -280,6 +288,6 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
             if t.dim() == 2:
                 t = torch.cat([t, t.new_zeros(d0, ff - ff0)], dim=1)
             out[key] = write(t)
-        else:  # normalizer buffers, decoder.0.bias, decoder.2: independent of the width
+        else:  # normalizer buffers, decoder.2.bias: independent of the width
             out[key] = t
     return out

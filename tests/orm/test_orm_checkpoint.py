@@ -140,11 +140,11 @@ def _inputs(T=20, seed=2):
     return TensorDict({k: torch.randn(2, T, 12, generator=g) for k in ("joint_pos", "joint_vel", "joint_torque")}, [2, T])
 
 
-@pytest.mark.parametrize("m,d_ff", [(2, 64), (2, 96), (3, 80)])
-def test_widen_computes_the_same_function(saved_trained, tiny_config, m, d_ff):
+@pytest.mark.parametrize("m,d_ff,hidden", [(2, 64, 32), (2, 96, 32), (3, 80, 48)])
+def test_widen_computes_the_same_function(saved_trained, tiny_config, m, d_ff, hidden):
     orm, path = saved_trained
-    wide = load_orm_checkpoint(path, tiny_config(input_set="C", d_model=32 * m, d_ff=d_ff), widen=True,
-                               widen_noise=0.05)
+    wide = load_orm_checkpoint(path, tiny_config(input_set="C", d_model=32 * m, d_ff=d_ff, decoder_hidden=hidden),
+                               widen=True, widen_noise=0.05)
     td = _inputs()  # T = 20 > context 16: the banded mask too
     with torch.no_grad():
         a, b = orm.eval()(td.clone()), wide.eval()(td.clone())
@@ -162,6 +162,7 @@ def test_widen_computes_the_same_function(saved_trained, tiny_config, m, d_ff):
     assert torch.count_nonzero(new.proj.weight[:, 16:16 * m]) == 0
     if d_ff > 64:  # new feed-forward units: random inputs, zero outputs
         assert torch.count_nonzero(new.fc2.weight[:, 64:]) == 0 and torch.count_nonzero(new.fc1.weight[64:]) > 0
+    assert torch.count_nonzero(wide.module.decoder[2].weight[:, 32:]) == 0  # so have new decoder units
 
 
 def test_widened_copies_part_under_training(saved_trained, tiny_config):
@@ -177,7 +178,8 @@ def test_widened_copies_part_under_training(saved_trained, tiny_config):
 
 
 @pytest.mark.parametrize("overrides,field", [(dict(d_model=48), "d_model 32 → 48"), (dict(d_model=64, n_heads=4), "n_heads 2 → 4"),
-                                             (dict(d_model=64, d_ff=32), "d_ff 64 → 32"), (dict(d_model=64, n_slots=2), "'n_slots'")])
+                                             (dict(d_model=64, d_ff=32), "d_ff 64 → 32"),
+                                             (dict(d_model=64, decoder_hidden=16), "decoder_hidden 32 → 16"), (dict(d_model=64, n_slots=2), "'n_slots'")])
 def test_widen_refuses_what_it_cannot_preserve(saved, tiny_config, overrides, field):
     _, path = saved
     with pytest.raises(ORMCheckpointError, match=field) as err:
