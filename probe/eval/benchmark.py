@@ -86,6 +86,7 @@ __all__ = [
     "score_episode",
     "score_saved_episodes",
     "orm_estimator",
+    "true_part_estimator",
     "evaluate",
     "run_fingerprint",
     "summarise_result",
@@ -373,6 +374,37 @@ def score_saved_episodes(paths: Sequence[str | Path],
                 r.update(scene=scene, difficulty=rec.difficulty)
             out.setdefault(name, []).extend(rs)
     return out
+
+
+#: Box columns by name, in the order of a box (x, y, yaw, w, l).
+BOX_PARTS = {"x": 0, "y": 1, "theta": 2, "w": 3, "l": 4}
+
+
+def true_part_estimator(parts: Sequence[str], base: str = "orm") -> OfflineEstimator:
+    """An :data:`OfflineEstimator`: the saved estimator ``base`` with the box parts ``parts`` (names
+    of :data:`BOX_PARTS`) taken from the ground truth at every step: how much IoU each part costs.
+
+    Each predicted slot gets the truth of the obstacle it was assigned (``record.perm``); slots
+    assigned none keep their answer. It uses the truth, so it is an error budget, not an estimator
+    to report.
+    """
+    unknown = sorted(set(parts) - set(BOX_PARTS))
+    if unknown or not parts:
+        raise ValueError(f"true_part_estimator: parts {list(parts)} must be a non-empty subset of {list(BOX_PARTS)}")
+    cols = [BOX_PARTS[p] for p in parts]
+
+    def estimate(record: EpisodeRecord):
+        if base not in record.predictions:
+            raise ValueError(f"{record.source_dir}: episode {record.scene} holds no predictions of '{base}' "
+                             f"(saved: {sorted(record.predictions)})")
+        saved = record.predictions[base]
+        boxes = np.array(saved["boxes"], dtype=np.float64)
+        for k, s in enumerate(np.asarray(record.perm)[:boxes.shape[1]]):
+            if s >= 0:
+                boxes[:, k, cols] = record.true_boxes[:, s, cols]
+        return boxes, saved["static_logit"]
+
+    return estimate
 
 
 def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:

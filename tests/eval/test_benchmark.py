@@ -19,6 +19,7 @@ from probe.eval.benchmark import (
     RoundRobinNavigator,
     evaluate,
     orm_estimator,
+    true_part_estimator,
     scene_key,
     score_episode,
     score_saved_episodes,
@@ -117,6 +118,28 @@ def test_saved_episodes_rescore_like_the_run_and_take_offline_estimators(tmp_pat
     assert [r["x"] for r in out["shifted"]] == pytest.approx([0.2, 0.2])
     with pytest.raises(ValueError, match=r"hard_0007.npz: extra estimators \['orm'\]"):
         score_saved_episodes([path], {"orm": shifted})
+
+
+def test_true_parts_take_the_truth_of_each_slots_obstacle(tmp_path):
+    touched, true, present, static = _scene()
+    T = touched.shape[0]
+    boxes = np.zeros((T, 2, 5))
+    boxes[:, 0] = true[:, 2] + [0.2, 0.0, 0.0, 0.0, 0.0]      # slot 0 is box 2, 0.2 m off along x
+    boxes[:, 1] = true[:, 0] + [0.2, 0.0, 0.0, 0.0, 0.0]      # slot 1 is box 0
+    rec = EpisodeRecord(difficulty="hard", scene=scene_key(3000, "hard", 3), dt=0.04, robot_pose=np.zeros((T, 3)),
+                        true_boxes=true, present=present, static=static, window=contact_windows(touched),
+                        perm=np.array([2, 0, 1]),
+                        predictions={"orm": {"boxes": boxes, "contact_logit": np.zeros((T, 2)),
+                                             "static_logit": np.zeros((T, 2))}})
+    path = rec.save(tmp_path / "hard_0003.npz")
+    out = score_saved_episodes([path], {"true_x": true_part_estimator(["x"]), "true_y": true_part_estimator(["y"])})
+    assert [r["iou"] for r in out["orm"]] == pytest.approx([1 / 3, 1 / 3])
+    assert [r["iou"] for r in out["true_x"]] == pytest.approx([1.0, 1.0])  # the only error was in x
+    assert [r["iou"] for r in out["true_y"]] == pytest.approx([1 / 3, 1 / 3])
+    with pytest.raises(ValueError, match="subset of"):
+        true_part_estimator(["z"])
+    with pytest.raises(ValueError, match="no predictions of 'baseline'"):
+        true_part_estimator(["x"], base="baseline")(EpisodeRecord.load(path))
 
 
 # ----------------------------------------------------------------------------- seeds, controllers
