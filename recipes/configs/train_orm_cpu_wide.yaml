@@ -6,6 +6,9 @@
 # training loss near the validation loss), and depth (stage 6) gave the largest gain of any stage.
 # init_widen lays stage 7's weights out so that the wide model starts out computing what stage 7 did
 # (probe.orm.widen_state_dict): its first validation is stage 7's own answer on this split.
+# Result (session 18): no gain. Validation IoU at t_final 0.4209 -> 0.4213 after five epochs (mirror-
+# averaged 0.4343 -> 0.4332), ~14 min an epoch on 2 AVX2 cores; the same schedule at 128-d (init_widen=false
+# orm.d_model=128 orm.d_ff=512) 0.4200 / 0.4311. Kept as the reproducible experiment (docs/training.md, §4).
 output_dir: outputs/train_orm_cpu_wide
 seed: 0
 dataset_dir: data/collect_cpu_seed5
