@@ -107,8 +107,8 @@ class Config:
     # init_from may have fewer blocks than orm.n_layers: the extra ones are appended as the
     # identity, so the deeper model starts out computing what the checkpoint did.
     init_deepen: bool = False
-    # init_from may be narrower: orm.d_model an integer multiple of its d_model and orm.d_ff at least
-    # its d_ff (same heads). The wider model starts out computing what the checkpoint did, perturbed
+    # init_from may be narrower: orm.d_model an integer multiple of its d_model, orm.d_ff and
+    # orm.decoder_hidden at least its own (same heads). The wider model starts out computing what the checkpoint did, perturbed
     # so that the copied units part (std init_widen_noise; probe.orm.widen_state_dict); the
     # perturbation is drawn from the run's seed.
     init_widen: bool = False

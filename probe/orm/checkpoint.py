@@ -115,10 +115,9 @@ def load_orm_checkpoint(
             the deeper net computes exactly what the file's did (warm-starting a larger model).
         widen: ``config.d_model`` may be an integer multiple m of the file's, and ``config.d_ff``
             and ``config.decoder_hidden`` larger than the file's (same heads, so each head grows m
-            times): the wider net
-            computes exactly what the file's did (:func:`widen_state_dict`). ``widen_noise`` (the
-            std of the symmetry-breaking perturbation and of the new units' weights) and
-            ``widen_seed`` (its generator's seed) only matter here.
+            times): the wider net computes exactly what the file's did (:func:`widen_state_dict`).
+            ``widen_noise`` (the std of the symmetry-breaking perturbation and of the new units'
+            weights) and ``widen_seed`` (its generator's seed) only matter here.
         split_hypotheses: ``config.n_hypotheses`` may exceed the file's single hypothesis:
             every box of a slot starts as the file's box, box k > 0 shifted across the corridor
             by ``hypothesis_spread`` (m) times 1, −1, 2, −2, ... (the winner-takes-all loss only
@@ -254,9 +253,7 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
     out = {}
     for key, t in state.items():
         name = key.split(".")
-        if key.startswith("embed."):
-            out[key] = write(t)
-        elif key.startswith(("ln_f.",)) or (name[0] == "blocks" and name[2] in ("ln1", "ln2")):
+        if name[0] in ("embed", "ln_f") or (name[0] == "blocks" and name[2] in ("ln1", "ln2")):
             out[key] = write(t)
         elif key == "decoder.0.weight":
             out[key] = torch.cat([read(t), randn(new_dec, d)])
@@ -268,14 +265,14 @@ def widen_state_dict(state: Mapping[str, torch.Tensor], saved: ORMConfig, config
             q, k, v = t.split(d0)
             if t.dim() == 2:
                 q, k, v = read(q), read(k), read(v)
-                new_q, new_k, new_v = torch.zeros(d, d), randn(d, d), randn(d, d)
+                new_q, new_k, new_v = t.new_zeros(d, d), randn(d, d), randn(d, d)
             else:
-                new_q, new_k, new_v = torch.zeros(d), torch.zeros(d), torch.zeros(d)
+                new_q, new_k, new_v = t.new_zeros(d), t.new_zeros(d), t.new_zeros(d)
             new_q[qk_dims], new_k[qk_dims], new_v[v_dims] = q * math.sqrt(m), k, v
             out[key] = torch.cat([new_q, new_k, new_v])
         elif name[0] == "blocks" and name[2] == "proj":
             if t.dim() == 2:
-                w = torch.zeros(d0, d)
+                w = t.new_zeros(d0, d)
                 w[:, v_dims] = t
                 t = w
             out[key] = write(t)
