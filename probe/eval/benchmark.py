@@ -61,7 +61,7 @@ from probe.envs.labels import contact_windows
 from probe.envs.scenes import DIFFICULTIES
 from probe.eval.baseline import BaselineConfig, StallBaseline
 from probe.eval.figures import EpisodeRecord
-from probe.eval.metrics import metrics_at_final
+from probe.eval.metrics import BOX_FIELDS, metrics_at_final
 from probe.eval.tables import (
     TABLE_ROWS,
     metrics_table,
@@ -376,22 +376,17 @@ def score_saved_episodes(paths: Sequence[str | Path],
     return out
 
 
-#: Box columns by name, in the order of a box (x, y, yaw, w, l).
-BOX_PARTS = {"x": 0, "y": 1, "theta": 2, "w": 3, "l": 4}
-
-
 def true_part_estimator(parts: Sequence[str], base: str = "orm") -> OfflineEstimator:
     """An :data:`OfflineEstimator`: the saved estimator ``base`` with the box parts ``parts`` (names
-    of :data:`BOX_PARTS`) taken from the ground truth at every step: how much IoU each part costs.
+    in :data:`~probe.eval.metrics.BOX_FIELDS`) taken from the ground truth at every step: how much IoU each part costs.
 
     Each predicted slot gets the truth of the obstacle it was assigned (``record.perm``); slots
     assigned none keep their answer. It uses the truth, so it is an error budget, not an estimator
     to report.
     """
-    unknown = sorted(set(parts) - set(BOX_PARTS))
-    if unknown or not parts:
-        raise ValueError(f"true_part_estimator: parts {list(parts)} must be a non-empty subset of {list(BOX_PARTS)}")
-    cols = [BOX_PARTS[p] for p in parts]
+    if not parts or not set(parts) <= set(BOX_FIELDS):
+        raise ValueError(f"true_part_estimator: parts {list(parts)} must be a non-empty subset of {list(BOX_FIELDS)}")
+    cols = [BOX_FIELDS.index(p) for p in parts]
 
     def estimate(record: EpisodeRecord):
         if base not in record.predictions:
