@@ -260,13 +260,24 @@ _CHECKPOINT_DIR_HELP = ("folder holding locomotion/pi_loc.pt, navigation/nav1.pt
                         "(default: $PROBE_CHECKPOINT_DIR, else probe/checkpoints)")
 
 
-def _positive_float(text: str) -> float:
+def _float(text: str) -> float:
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
+
+
+def _positive_float(text: str) -> float:
+    v = _float(text)
     if not v > 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return v
+
+
+def _nonnegative_float(text: str) -> float:
+    v = _float(text)
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return v
 
 
@@ -373,6 +384,9 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--mirror-average", action="store_true",
                    help="stream the ORM as Table I does: the scene and its mirror image, averaged")
+    p.add_argument("--smooth-half-life", metavar="S", type=_nonnegative_float, default=0.0,
+                   help="filter the ORM's boxes over time with this half-life in s (Table I: 0.5, "
+                   "with --mirror-average)")
     p.set_defaults(handler=cmd_demo)
 
 
@@ -384,7 +398,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         run_demo(seed=args.seed, difficulty=args.difficulty, output_dir=args.output_dir,
                  checkpoint_dir=args.checkpoint_dir, max_seconds=args.max_seconds,
                  progress=not args.no_progress, animation=not args.no_animation,
-                 mirror_average=args.mirror_average)
+                 mirror_average=args.mirror_average, smooth_half_life=args.smooth_half_life)
     except (DemoError, ReconstructError) as e:
         raise ConfigError(str(e)) from None
     return 0

@@ -281,12 +281,15 @@ def episode_record(frames: TensorDict, est: Estimates, logits: tuple[np.ndarray,
 def run_demo(*, seed: int = 0, difficulty: str = "hard", output_dir: str | os.PathLike = "probe-demo",
              checkpoint_dir: str | os.PathLike | None = None, max_seconds: float | None = None,
              progress: bool = True, animation: bool = True, render: bool = True, animation_stride: int = 10,
-             mirror_average: bool = False, out: Callable[[str], None] = print) -> DemoResult:
+             mirror_average: bool = False, smooth_half_life: float = 0.0,
+             out: Callable[[str], None] = print) -> DemoResult:
     """Runs the demo (module docstring); ``out`` receives the report lines.
 
     ``mirror_average``: stream the ORM as Table I does (``eval_benchmark_cpu``), over the scene
     and its reflection about the centre line, averaged (:class:`~probe.orm.MirrorAveragedStream`;
     ``probe reconstruct`` then no longer reproduces the estimates, since it streams plainly).
+    ``smooth_half_life`` (s, 0: none): filter the box estimate over time as Table I does
+    (:class:`~probe.orm.SmoothedStream`; ``eval_benchmark_cpu`` uses 0.5 s, after mirror averaging).
 
     ``render``: put the MuJoCo render beside the top-down panel of the animation (needs an
     offscreen GL backend, else the panel alone); ``animation_stride``: 25 Hz steps per image.
@@ -298,7 +301,7 @@ def run_demo(*, seed: int = 0, difficulty: str = "hard", output_dir: str | os.Pa
 
     from probe.envs.scenes import DIFFICULTIES
     from probe.data import mirror_joint_map
-    from probe.orm import MirrorAveragedStream, StreamingORM
+    from probe.orm import MirrorAveragedStream, SmoothedStream, StreamingORM
     from probe.seeding import seed_everything
 
     if difficulty not in DIFFICULTIES:
@@ -322,6 +325,8 @@ def run_demo(*, seed: int = 0, difficulty: str = "hard", output_dir: str | os.Pa
             stream = MirrorAveragedStream(orm, 1, joint_index=index, joint_sign=sign, reset_key=None)
         else:
             stream = StreamingORM(orm, batch_size=1, reset_key=None)
+        if smooth_half_life > 0:
+            stream = SmoothedStream(stream, smooth_half_life / runner.dt, reset_key=None)
         cfg = orm.config
         n_steps = int(round(time_limit / runner.dt))
         start = time.time()
@@ -390,7 +395,8 @@ def run_demo(*, seed: int = 0, difficulty: str = "hard", output_dir: str | os.Pa
         metrics_path = out_dir / "metrics.json"
         with metrics_path.open("w", encoding="utf-8") as f:
             json.dump({"seed": seed, "difficulty": difficulty, "outcome": outcome, "episode_s": float(t[-1]),
-                       "wall_s": wall, "mirror_average": bool(mirror_average), "obstacles": obstacles}, f, indent=2)
+                       "wall_s": wall, "mirror_average": bool(mirror_average),
+                       "smooth_half_life": float(smooth_half_life), "obstacles": obstacles}, f, indent=2)
         files.append(metrics_path)
     except OSError as e:
         raise DemoError(f"cannot write to '{shown_path(out_dir)}': {e.strerror or e}") from None

@@ -31,7 +31,7 @@ from probe.checkpoint import atomic_write_json, file_sha256, load_checkpoint, sa
 from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
-from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
+from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint, smooth_boxes
 from probe.orm.mirror_average import combine_looks
 from probe.orm.slots import first_contact_order, permute_slots
 from probe.orm.streaming import native_bf16_ok
@@ -122,6 +122,9 @@ class Config:
     # Validation batches sampled per epoch; 0: the whole validation split once, in order of length
     # (deterministic, so epochs and runs compare exactly).
     val_batches: int = 0
+    # Half-life (s) of the box filter behind validation's ``iou_final_smoothed`` (the mirror-averaged
+    # estimate filtered over time, probe.orm.smooth_boxes), as eval_benchmark_cpu streams the ORM.
+    val_smooth_half_life: float = 0.5
     resume: bool = False
     # Also checkpoint every this many training steps inside an epoch (0: at epoch ends only), so
     # that a killed run loses minutes, not an epoch; resume=true then continues mid-epoch and
@@ -185,16 +188,18 @@ def make_lr_scheduler(optim: torch.optim.Optimizer, cfg: Config, total_steps: in
 
 
 @torch.no_grad()
-def validate(orm, loss_fn, batches, max_len: int) -> dict:
+def validate(orm, loss_fn, batches, max_len: int, smooth_half_life: float = 0.0) -> dict:
     """Loss terms (weighted by trajectories) and t_final metrics over ``batches`` of validation data.
 
     ``iou_final_mirrored`` is the IoU of the mirror-averaged estimate (each trajectory and its
-    reflection about y = 0, the second answer reflected back and averaged), which is how
-    ``eval_benchmark_cpu`` streams the ORM; the other metrics are the model's own answer.
+    reflection about y = 0, the second answer reflected back and averaged); ``iou_final_smoothed``
+    that estimate's boxes filtered over time with a half-life of ``smooth_half_life`` steps
+    (:func:`~probe.orm.smooth_boxes`), which is how ``eval_benchmark_cpu`` streams the ORM. The
+    other metrics are the model's own answer.
     """
     orm.eval()
     mirror = MirrorCorridor(1.0)
-    sums, n_traj, ious, ious_m, xs, ys = {}, 0, [], [], [], []
+    sums, n_traj, ious, ious_m, ious_s, xs, ys = {}, 0, [], [], [], [], []
     for batch in batches:
         batch = _crop(batch, max_len)
         out = loss_fn(batch)
@@ -217,15 +222,17 @@ def validate(orm, loss_fn, batches, max_len: int) -> dict:
         xs.append(fm.x[ok])
         ys.append(fm.y[ok])
         # Reflection keeps the order of first contacts, so slot k is the same obstacle in both answers.
-        _, _, pose_m, size_m, _, _ = combine_looks(own, reflected, orm.config)
+        contact_m, _, pose_m, size_m, _, _ = combine_looks(own, reflected, orm.config)
         averaged = torch.cat([pose_m, size_m], -1)
         ious_m.append(metrics_at_final(averaged, truth, contact).iou[ok])
+        ious_s.append(metrics_at_final(smooth_boxes(averaged, contact_m, smooth_half_life), truth, contact).iou[ok])
     orm.train()
     res = {k: v / max(n_traj, 1) for k, v in sums.items()}
     res["loss"] = sum(res.values())
     iou = np.concatenate(ious) if ious else np.zeros(0)
     res.update({"iou_final": float(np.nanmean(iou)) if iou.size else float("nan"),
                 "iou_final_mirrored": float(np.nanmean(np.concatenate(ious_m))) if iou.size else float("nan"),
+                "iou_final_smoothed": float(np.nanmean(np.concatenate(ious_s))) if iou.size else float("nan"),
                 "x_error_final": float(np.nanmean(np.concatenate(xs))) if iou.size else float("nan"),
                 "y_error_final": float(np.nanmean(np.concatenate(ys))) if iou.size else float("nan"),
                 "n_obstacles": int(iou.size)})
@@ -289,6 +296,9 @@ def main(cfg: Config) -> None:
                                       group_by_length=cfg.length_grouping,
                                       transform=train_transform(cfg))
     val_rb = val_ds.replay_buffer(batch_size=cfg.batch_size)
+    if not 0 <= cfg.val_smooth_half_life < math.inf:
+        raise ValueError(f"val_smooth_half_life must be a finite number of seconds >= 0, got {cfg.val_smooth_half_life!r}")
+    smooth_steps = cfg.val_smooth_half_life / float(ds.header["frame_dt"])
     orm = ORM(cfg.orm)
     if cfg.init_from:
         orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen,
@@ -343,7 +353,7 @@ def main(cfg: Config) -> None:
     if cfg.init_from and epoch == 0:
         # The starting weights on this run's validation split: the fine-tune's gain, measured on
         # the same trajectories and metric as every epoch after it.
-        val_init = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len)
+        val_init = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len, smooth_steps)
         for k, v in val_init.items():
             logger.log_scalar(f"val/{k}", v, step=0)
         print("init_from: " + ", ".join(f"{k}={v:.4g}" for k, v in val_init.items()))
@@ -380,7 +390,7 @@ def main(cfg: Config) -> None:
                 save_train_state({"epoch": epoch, "step_in_epoch": i + 1, "epoch_tokens": float(tokens),
                                   "epoch_s": time.time() - t_epoch})
         step_in_epoch, epoch_tokens, epoch_s = 0, 0.0, 0.0
-        val = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len)
+        val = validate(orm, loss_fn, _val_data(cfg, val_rb, val_ds), cfg.max_len, smooth_steps)
         if not sched_per_step:
             sched.step(val["loss"])
         val["tokens_per_s"] = float(tokens) / max(1e-6, time.time() - t_epoch)

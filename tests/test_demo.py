@@ -93,6 +93,16 @@ def test_mirror_averaged_demo_changes_the_estimates_not_the_episode(demo_run, ch
     assert a.shape == b.shape and not np.allclose(a, b)
     m = json.loads((mir / "metrics.json").read_text())
     assert m["mirror_average"] is True and json.loads((out / "metrics.json").read_text())["mirror_average"] is False
+    # Table I's stream: mirror-averaged, then filtered over time; the estimates change, the episode does not.
+    smo = tmp_path / "smoothed"
+    assert cli.main(["demo", "--seed", "1", "--checkpoint-dir", str(checkpoints), "--max-seconds", "2",
+                     "--output-dir", str(smo), "--no-progress", "--no-animation", "--mirror-average",
+                     "--smooth-half-life", "0.5"]) == 0
+    smoothed = EpisodeRecord.load(smo / "episode.npz")
+    np.testing.assert_array_equal(smoothed.robot_pose, plain.robot_pose)
+    c = smoothed.predictions["ORM"]["boxes"]
+    assert np.allclose(c[0], b[0]) and not np.allclose(c, b)  # step 0 is the ORM's own answer
+    assert json.loads((smo / "metrics.json").read_text())["smooth_half_life"] == 0.5
 
 
 def test_missing_checkpoints_are_named_in_one_line(tmp_path, capsys):

@@ -133,6 +133,9 @@ class BenchmarkConfig:
     # (probe.orm.MirrorAveragedStream): each scene is also read reflected about the corridor's
     # centre line and the two answers averaged, at twice the ORM's cost.
     mirror_average: list[str] = field(default_factory=list)
+    # ORM name → half-life (s) of the causal filter on its box estimate (probe.orm.SmoothedStream),
+    # applied after mirror averaging; names not listed are not filtered.
+    smooth_half_life: dict[str, float] = field(default_factory=dict)
     keep_episodes: int = 2
     torch_threads: int = 1
 
@@ -252,8 +255,9 @@ class _Estimator:
 
 
 class _ORMEstimator(_Estimator):
-    def __init__(self, orm, batch_size: int, precision: str, mirror_average: bool = False):
-        from probe.orm import MirrorAveragedStream, StreamingORM
+    def __init__(self, orm, batch_size: int, precision: str, mirror_average: bool = False, half_life: float = 0.0):
+        """``half_life``: of the box filter, in steps (0: none)."""
+        from probe.orm import MirrorAveragedStream, SmoothedStream, StreamingORM
 
         if mirror_average:
             index, sign = mirror_joint_map()
@@ -261,6 +265,8 @@ class _ORMEstimator(_Estimator):
                                                precision=precision, reset_key=None)
         else:
             self.stream = StreamingORM(orm.eval(), batch_size=batch_size, precision=precision, reset_key=None)
+        if half_life > 0:
+            self.stream = SmoothedStream(self.stream, half_life, reset_key=None)
         self.channels = orm.config.channels  # env keys carry the channel names (torchrl_env.py)
         self.n_slots = orm.config.n_slots
 
@@ -402,7 +408,7 @@ def true_part_estimator(parts: Sequence[str], base: str = "orm") -> OfflineEstim
     return estimate
 
 
-def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:
+def orm_estimator(orm, *, mirror_average: bool = True, half_life: float = 0.0) -> OfflineEstimator:
     """An :data:`OfflineEstimator` that runs ``orm`` (an :class:`~probe.orm.ORM` or ``ORMNet``) on a
     saved episode's inputs, as ``eval_benchmark`` streams it online.
 
@@ -410,9 +416,11 @@ def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:
     the robot, so its answer on the saved inputs is the answer it would have given in the run. One
     causal forward over the whole episode (what :class:`~probe.orm.StreamingORM` computes step by
     step); ``mirror_average`` also runs the reflected episode and combines the two looks with
-    :func:`~probe.orm.mirror_average.combine_looks` (``eval_benchmark``'s ``mirror_average``).
+    :func:`~probe.orm.mirror_average.combine_looks` (``eval_benchmark``'s ``mirror_average``);
+    ``half_life`` (steps, 0: none) filters the boxes with :func:`~probe.orm.smooth_boxes`
+    (``eval_benchmark``'s ``smooth_half_life``, there in seconds).
     """
-    from probe.orm import ORM
+    from probe.orm import ORM, smooth_boxes
     from probe.orm.mirror_average import combine_looks
 
     net = (orm.module if isinstance(orm, ORM) else orm).eval()
@@ -429,8 +437,8 @@ def orm_estimator(orm, *, mirror_average: bool = True) -> OfflineEstimator:
         looks = [td, reflect(td.clone())] if mirror_average else [td]
         with torch.no_grad():
             outs = [[o[0] for o in net(*(look[c] for c in cfg.channels))] for look in looks]
-        _, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
-        return torch.cat([pose, size], -1).numpy(), static.numpy()
+        contact, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
+        return smooth_boxes(torch.cat([pose, size], -1), contact, half_life).numpy(), static.numpy()
 
     return estimate
 
@@ -541,9 +549,13 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
         raise ValueError(f"difficulties must be a non-empty subset of {DIFFICULTIES}, got {cfg.difficulties}")
     if cfg.n < 1 or cfg.num_envs < 1:
         raise ValueError(f"n and num_envs must be >= 1, got n={cfg.n}, num_envs={cfg.num_envs}")
-    unknown = sorted(set(cfg.mirror_average) - set(orms))
-    if unknown:
-        raise ValueError(f"mirror_average names {unknown}, which are not ORMs of this run ({sorted(orms)})")
+    for field_name in ("mirror_average", "smooth_half_life"):
+        unknown = sorted(set(getattr(cfg, field_name)) - set(orms))
+        if unknown:
+            raise ValueError(f"{field_name} names {unknown}, which are not ORMs of this run ({sorted(orms)})")
+    bad = {k: v for k, v in cfg.smooth_half_life.items() if not (isinstance(v, (int, float)) and 0 <= v < math.inf)}
+    if bad:
+        raise ValueError(f"smooth_half_life must map ORM names to half-lives in seconds >= 0, got {bad}")
     loaded = _load_orms(orms)
     names = list(loaded) + (["baseline"] if cfg.baseline else [])
     result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
@@ -577,8 +589,10 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     task, S = probe_env.task, probe_env.n_slots
     nav_dt = float(env.dt) if hasattr(env, "dt") else float(env.base_env.dt)
     T_max = int(math.ceil(cfg.time_limit / nav_dt - 1e-6))
-    estimators: dict[str, _Estimator] = {name: _ORMEstimator(orm, B, cfg.orm_precision, name in cfg.mirror_average)
-                                         for name, orm in orms.items()}
+    estimators: dict[str, _Estimator] = {
+        name: _ORMEstimator(orm, B, cfg.orm_precision, name in cfg.mirror_average,
+                            cfg.smooth_half_life.get(name, 0.0) / nav_dt)
+        for name, orm in orms.items()}
     if cfg.baseline:
         bcfg = BaselineConfig.from_scene_config(task.scene_config, dt=nav_dt, n_slots=S)
         estimators["baseline"] = _BaselineEstimator(bcfg, B)

@@ -18,9 +18,11 @@ from .normalization import (
 )
 from .slots import first_contact_order, order_obstacles_by_first_contact, permute_slots
 from .mirror_average import MirrorAveragedStream
+from .smoothing import BoxSmoother, SmoothedStream, smooth_boxes, smoothing_factor
 from .streaming import StreamingORM
 
 __all__ = [
+    "BoxSmoother",
     "CHANNELS",
     "CHANNEL_DIMS",
     "DEFAULT_OUT_KEYS",
@@ -34,6 +36,7 @@ __all__ = [
     "ORMConfig",
     "ORMLoss",
     "ORMNet",
+    "SmoothedStream",
     "StreamingORM",
     "denormalize_targets",
     "first_contact_order",
@@ -42,6 +45,8 @@ __all__ = [
     "order_obstacles_by_first_contact",
     "permute_slots",
     "read_orm_checkpoint",
+    "smooth_boxes",
+    "smoothing_factor",
     "save_orm_checkpoint",
     "wrap_angle",
     "wrap_normalized_angle",

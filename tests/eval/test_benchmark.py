@@ -295,6 +295,10 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
     assert [r["y"] for r in rec_m] != [r["y"] for r in by_name["orm"]]
     with pytest.raises(ValueError, match=r"mirror_average names \['other'\]"):
         eval_benchmark.main(dataclasses.replace(cfg, mirror_average=["other"]))
+    with pytest.raises(ValueError, match=r"smooth_half_life names \['other'\]"):
+        eval_benchmark.main(dataclasses.replace(cfg, smooth_half_life={"other": 0.5}))
+    with pytest.raises(ValueError, match=r"smooth_half_life must map ORM names to half-lives in seconds >= 0"):
+        eval_benchmark.main(dataclasses.replace(cfg, smooth_half_life={"orm": -1.0}))
     with pytest.raises(ValueError, match="compare_orms: the name 'orm'"):
         eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
@@ -384,10 +388,10 @@ def test_shipped_ablation_config_loads():
     assert cfg.n_slots == 2 and cfg.input_sets == ["A", "B", "C", "D", "E"]
 
 
-@pytest.mark.parametrize("mirror", [False, True])
-def test_orm_estimator_answers_as_the_online_stream(mirror):
+@pytest.mark.parametrize("mirror, half_life", [(False, 0.0), (True, 0.0), (True, 3.0)])
+def test_orm_estimator_answers_as_the_online_stream(mirror, half_life):
     from probe.data import mirror_joint_map
-    from probe.orm import MirrorAveragedStream, StreamingORM
+    from probe.orm import MirrorAveragedStream, SmoothedStream, StreamingORM
 
     torch.manual_seed(0)
     orm = ORM(ORMConfig(d_model=16, n_layers=2, n_heads=2, d_ff=32, decoder_hidden=16, n_slots=2, context=32)).eval()
@@ -399,10 +403,12 @@ def test_orm_estimator_answers_as_the_online_stream(mirror):
     rec = EpisodeRecord(difficulty="hard", scene=scene_key(3000, "hard", 7), dt=0.04, robot_pose=np.zeros((T, 3)),
                         true_boxes=np.zeros((T, 3, 5)), present=present, static=static,
                         window=np.zeros((T, 3), dtype=bool), perm=np.array([0, 1, 2]), predictions={}, inputs=inputs)
-    boxes, static_logit = orm_estimator(orm, mirror_average=mirror)(rec)
+    boxes, static_logit = orm_estimator(orm, mirror_average=mirror, half_life=half_life)(rec)
     index, sign = mirror_joint_map()
     stream = (MirrorAveragedStream(orm, 1, joint_index=index, joint_sign=sign, reset_key=None) if mirror
               else StreamingORM(orm, 1, reset_key=None))
+    if half_life:
+        stream = SmoothedStream(stream, half_life, reset_key=None)  # eval_benchmark's smooth_half_life
     for t in range(T):
         _, s, pose, size = stream.step(*(torch.as_tensor(inputs[c][t:t + 1]) for c in orm.config.channels))[:4]
     assert boxes.shape == (T, 2, 5) and static_logit.shape == (T, 2)

@@ -129,6 +129,13 @@ def test_mirrored_validation_averages_each_answer_with_its_reflection():
     equivariant = validate(_BoxStub(None), loss_fn, batches, 10_000)
     assert equivariant["iou_final"] > 0.05
     assert equivariant["iou_final_mirrored"] == pytest.approx(equivariant["iou_final"], abs=1e-6)
+    # iou_final_smoothed filters the mirror-averaged boxes over time: a fixed answer stays, one that
+    # follows the robot lags behind it; no filter is the mirror average itself.
+    assert validate(_BoxStub((1.2, 0.3, 0.2)), loss_fn, batches, 10_000, smooth_half_life=5.0)[
+        "iou_final_smoothed"] == pytest.approx(off_centre["iou_final_mirrored"], abs=1e-6)
+    assert equivariant["iou_final_smoothed"] == equivariant["iou_final_mirrored"]
+    lagged = validate(_BoxStub(None), loss_fn, batches, 10_000, smooth_half_life=5.0)
+    assert lagged["iou_final_smoothed"] != pytest.approx(equivariant["iou_final_mirrored"], abs=1e-4)
 
 
 def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
