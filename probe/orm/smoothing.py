@@ -1,8 +1,8 @@
 """Causal smoothing of the ORM's box estimates over time.
 
-The ORM answers afresh at every step, and its box wobbles from step to step, most of all as the
-robot lets go of a box, which is when Table I scores it (the end of the contact window). An
-exponential filter over the steps of each slot trades that wobble for a lag. Per slot ``k`` and
+The ORM answers afresh at every step, its box wobbles from step to step, and Table I scores it at
+a single step (the end of the contact window). An exponential filter over the steps of each slot
+trades that wobble for a lag. Per slot ``k`` and
 stream, with ``a = 1 − 2^(−1/h)`` for a half-life of ``h`` steps::
 
     b̄_t = b̄_{t−1} + a · (b_t − b̄_{t−1})        (yaw: the wrapped difference, result wrapped)

@@ -28,9 +28,9 @@ orm_precision: auto
 # two answers (probe.orm.MirrorAveragedStream): on the 500-scene run of docs/results.md it was
 # 0.013-0.041 IoU above the plain stage-3 model per row, at twice the ORM's streaming cost.
 mirror_average: [orm]
-# ... and filters its box over time, half-life 0.5 s (probe.orm.SmoothedStream): the box wobbles as the
-# robot lets go of it, which is when Table I scores it. 0.5 s was chosen on the seed-5 validation split
-# (IoU at t_final 0.434 -> 0.454; docs/training.md, section 4).
+# ... and filters its box over time, half-life 0.5 s (probe.orm.SmoothedStream): the box wobbles from
+# step to step and Table I scores it at one step. 0.5 s was chosen on the seed-5 validation split (IoU
+# at t_final 0.434 -> 0.454; docs/training.md, section 4); Table I rose by 0.005-0.021 per row.
 smooth_half_life: {orm: 0.5}
 keep_episodes: 2
 figures: true
