@@ -289,7 +289,8 @@ def run_demo(*, seed: int = 0, difficulty: str = "hard", output_dir: str | os.Pa
     and its reflection about the centre line, averaged (:class:`~probe.orm.MirrorAveragedStream`;
     ``probe reconstruct`` then no longer reproduces the estimates, since it streams plainly).
     ``smooth_half_life`` (s, 0: none): filter the box estimate over time as Table I does
-    (:class:`~probe.orm.SmoothedStream`; ``eval_benchmark_cpu`` uses 0.5 s, after mirror averaging).
+    (:class:`~probe.orm.SmoothedStream`; ``eval_benchmark_cpu`` uses 0.5 s, after mirror averaging;
+    ``probe reconstruct`` does not filter either).
 
     ``render``: put the MuJoCo render beside the top-down panel of the animation (needs an
     offscreen GL backend, else the panel alone); ``animation_stride``: 25 Hz steps per image.

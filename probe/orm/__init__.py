@@ -45,9 +45,9 @@ __all__ = [
     "order_obstacles_by_first_contact",
     "permute_slots",
     "read_orm_checkpoint",
+    "save_orm_checkpoint",
     "smooth_boxes",
     "smoothing_factor",
-    "save_orm_checkpoint",
     "wrap_angle",
     "wrap_normalized_angle",
 ]

@@ -97,7 +97,7 @@ class BoxSmoother:
             self.fresh.fill_(True)
             self.seen.fill_(False)
             return
-        mask = mask.reshape(-1).bool()
+        mask = mask.reshape(-1).to(device=self.fresh.device, dtype=torch.bool)
         if mask.shape[0] != self.batch_size:
             raise ValueError(f"reset mask must have {self.batch_size} entries (one per stream), got shape {tuple(mask.shape)}")
         self.fresh |= mask
@@ -107,9 +107,12 @@ class BoxSmoother:
         if boxes.shape != (self.batch_size, self.n_slots, 5) or contact_logit.shape != boxes.shape[:-1]:
             raise ValueError(f"boxes must be ({self.batch_size}, {self.n_slots}, 5) and contact_logit "
                              f"({self.batch_size}, {self.n_slots}), got {tuple(boxes.shape)} and {tuple(contact_logit.shape)}")
+        if self.state.device != boxes.device or self.state.dtype != boxes.dtype:  # follow the stream's device
+            self.state = self.state.to(boxes)
+            self.seen, self.fresh = self.seen.to(boxes.device), self.fresh.to(boxes.device)
         on = contact_logit > 0
         restart = (on & ~self.seen) | self.fresh[:, None]
-        self.state = _filter_step(self.state.to(boxes.dtype), boxes, restart, self.gain)
+        self.state = _filter_step(self.state, boxes, restart, self.gain)
         self.seen |= on
         self.fresh.fill_(False)
         return self.state
