@@ -63,19 +63,14 @@ def smooth_boxes(boxes: torch.Tensor, contact_logit: torch.Tensor, half_life: fl
     if boxes.shape[-1] != 5 or boxes.shape[:-1] != contact_logit.shape or boxes.dim() < 3:
         raise ValueError(f"boxes must be (..., T, N, 5) and contact_logit (..., T, N), got {tuple(boxes.shape)} "
                          f"and {tuple(contact_logit.shape)}")
-    gain = smoothing_factor(half_life)
-    if gain == 1.0:
+    if smoothing_factor(half_life) == 1.0:
         return boxes
-    on = contact_logit > 0
-    # A slot restarts on the step where its logit first turns positive (and at step 0).
-    first = on & (on.long().cumsum(-2) == 1)
-    out = torch.empty_like(boxes)
-    state = boxes[..., 0, :, :]
-    out[..., 0, :, :] = state
-    for t in range(1, boxes.shape[-3]):
-        state = _filter_step(state, boxes[..., t, :, :], first[..., t, :], gain)
-        out[..., t, :, :] = state
-    return out
+    # The stepwise filter over the flattened leading dims: one implementation of the restarts.
+    T, N = boxes.shape[-3:-1]
+    flat, logit = boxes.reshape(-1, T, N, 5), contact_logit.reshape(-1, T, N)
+    smoother = BoxSmoother(flat.shape[0], N, half_life)
+    out = torch.stack([smoother.step(flat[:, t], logit[:, t]) for t in range(T)], 1)
+    return out.reshape(boxes.shape)
 
 
 class BoxSmoother:
