@@ -54,6 +54,9 @@ class LossWeights:
     alpha_hypothesis: float = 1.0
     hypothesis_epsilon: float = 0.0
     anchor_hypothesis: bool = False
+    # Rotated-IoU term α·(1 − IoU) in the window (0: off): the metric of Table I, which the
+    # squared errors' mean box misses where a box may lie on either side of the path.
+    alpha_iou: float = 0.0
 
 
 @dataclass

@@ -39,6 +39,12 @@ winner instead follows one side. A fifth term teaches the scores which box wins,
 ``α_hypothesis · CE(scores, win)``, window-masked like the others, and the estimate is the
 best-scored box.
 
+An IoU term (``alpha_iou`` > 0, one box per slot) adds ``α_iou · (1 − IoU)`` of the predicted
+and true boxes in metres (:func:`~probe.orm.box_iou.rotated_box_iou`), window-masked like the
+pose term: the metric Table I reports. Squared error alone is minimised by the mean of the
+boxes a history allows; where those lie on two sides of the robot's path the mean lies on
+neither and scores an IoU near 0, whereas the expected IoU is larger for a box on one side.
+
 Slots: labels are reordered by first contact before scoring (see :mod:`probe.orm.slots`).
 """
 from __future__ import annotations
@@ -53,8 +59,9 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from .box_iou import rotated_box_iou
 from .config import ORMConfig
-from .normalization import normalize_targets, wrap_normalized_angle
+from .normalization import denormalize_targets, normalize_targets, wrap_normalized_angle
 from .slots import first_contact_order, permute_slots
 
 __all__ = ["ORMLoss"]
@@ -72,7 +79,7 @@ def _coord_weights(value: float | Sequence[float], n: int, name: str) -> torch.T
 class ORMLoss(LossModule):
     """ORM loss: returns a TensorDict with ``loss_contact``, ``loss_static``, ``loss_pose``,
     ``loss_size`` (scalars, already weighted; the trainer sums every ``loss_*`` entry), with
-    several hypotheses also ``loss_hypothesis``, and ``n_touched`` (mean number of touched
+    several hypotheses also ``loss_hypothesis``, with ``alpha_iou`` > 0 also ``loss_iou``, and ``n_touched`` (mean number of touched
     obstacles per trajectory, detached, for logging).
 
     Input: a trajectory TensorDict of batch ``[..., T]`` with the data-contract keys; if
@@ -95,6 +102,7 @@ class ORMLoss(LossModule):
             alternatives to it (``n_hypotheses`` > 1 only).
         reorder_slots: reorder labels by first contact (idempotent; False if the data
             pipeline already did).
+        alpha_iou: weight of the rotated-IoU term ``1 − IoU`` (0: off; one hypothesis only).
 
     Examples:
         >>> import torch
@@ -155,6 +163,7 @@ class ORMLoss(LossModule):
         alpha_hypothesis: float = 1.0,
         hypothesis_epsilon: float = 0.0,
         anchor_hypothesis: bool = False,
+        alpha_iou: float = 0.0,
     ) -> None:
         super().__init__()
         self.orm = orm
@@ -171,8 +180,13 @@ class ORMLoss(LossModule):
         self.hypothesis_epsilon = float(hypothesis_epsilon)
         self.anchor_hypothesis = bool(anchor_hypothesis)
         self.n_hypotheses = self.config.n_hypotheses
-        if self.n_hypotheses > 1:
-            self.out_keys = self.out_keys[:4] + ["loss_hypothesis"] + self.out_keys[4:]
+        if alpha_iou < 0:
+            raise ValueError(f"alpha_iou must be >= 0, got {alpha_iou!r}")
+        if alpha_iou > 0 and self.n_hypotheses > 1:
+            raise ValueError("alpha_iou > 0 needs one box per slot (n_hypotheses = 1)")
+        self.alpha_iou = float(alpha_iou)
+        extra = ["loss_hypothesis"] * (self.n_hypotheses > 1) + ["loss_iou"] * (self.alpha_iou > 0)
+        self.out_keys = self.out_keys[:4] + extra + self.out_keys[4:]
         self._in_keys = None
 
     @property
@@ -292,6 +306,13 @@ class ORMLoss(LossModule):
         }
         if hypothesis_term is not None:
             out["loss_hypothesis"] = self.alpha_hypothesis * hypothesis_term.mean()
+        if self.alpha_iou > 0:
+            # Labels outside the window are zeroed above (size 0: an empty box), so the IoU there
+            # is a finite 0 and where() passes no gradient through it.
+            pred_pose, pred_size = denormalize_targets(pose_norm, size_norm, self.config, wrap=False)
+            iou = rotated_box_iou(torch.cat([pred_pose, pred_size], -1),
+                                  torch.cat([torch.where(win_f, pose, 0.0), torch.where(win_f, size, 0.0)], -1).to(pred_pose.dtype))
+            out["loss_iou"] = self.alpha_iou * window_sum(1.0 - iou).mean()
         out["n_touched"] = (n_win > 0).sum(-1).to(pose_norm.dtype).mean().detach()
         return TensorDict(out, batch_size=[])
 

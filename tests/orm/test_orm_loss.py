@@ -274,3 +274,36 @@ def test_anchored_first_box_is_regressed_at_every_step():
     out["loss_pose"].backward()
     g = td["orm", "box_hypotheses"].grad[0, :, 0, :, 1]
     assert g[1, 1] == 0 and g[0, 0] != 0 and g[1, 0] != 0  # box 1 only learns where it wins
+
+
+def test_iou_term_by_hand():
+    # One obstacle, window t = 1..2, a 1 m square at (1, 0). The prediction is the label at t = 1
+    # (IoU 1) and the label shifted 0.5 m along x at t = 2 (IoU 0.5 / 1.5 = 1/3); t = 0 lies
+    # outside the window. loss_iou = α·((1 − 1) + (1 − 1/3)) / 2 = α/3.
+    B, T, N = 1, 3, 1
+    contact = torch.tensor([[[False], [True], [True]]])
+    pose = torch.full((B, T, N, 3), float("nan"))
+    pose[0, 1:, 0] = torch.tensor([1.0, 0.0, 0.0])
+    size = torch.full((B, T, N, 2), float("nan"))
+    size[0, 1:, 0] = 1.0
+    pred_pose = torch.tensor([[[[0.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]], [[1.5, 0.0, 0.0]]]])
+    pose_norm, size_norm = normalize_targets(pred_pose, torch.ones(B, T, N, 2))
+    td = TensorDict(
+        {
+            "mask": torch.ones(B, T, dtype=torch.bool),
+            "obstacles": {"contact": contact, "static": torch.ones(B, T, N, dtype=torch.bool), "pose": pose, "size": size},
+            "orm": {"contact_logit": torch.zeros(B, T, N), "static_logit": torch.zeros(B, T, N),
+                    "pose_norm": pose_norm.requires_grad_(), "size_norm": size_norm.requires_grad_()},
+        },
+        [B, T],
+    )
+    out = ORMLoss(alpha_iou=3.0)(td)
+    assert out["loss_iou"].item() == pytest.approx(1.0, abs=1e-6)
+    sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+    assert torch.isfinite(pose_norm.grad).all() and pose_norm.grad[0, 0].abs().sum() == 0
+    assert "loss_iou" not in ORMLoss()(td).keys()
+
+
+def test_iou_term_refusals():
+    with pytest.raises(ValueError, match="alpha_iou must be >= 0"):
+        ORMLoss(alpha_iou=-1.0)
