@@ -5,6 +5,7 @@
 >>> loss = ORMLoss(orm)                    # paper objective, authors' weights
 >>> stream = StreamingORM(orm.eval(), batch_size=4)
 """
+from .box_iou import rotated_box_iou
 from .checkpoint import ORMCheckpointError, load_orm_checkpoint, read_orm_checkpoint, save_orm_checkpoint
 from .config import CHANNEL_DIMS, CHANNELS, GO1_Q_DEFAULT, INPUT_SETS, N_TARGETS, ORMConfig
 from .loss import ORMLoss
@@ -45,6 +46,7 @@ __all__ = [
     "order_obstacles_by_first_contact",
     "permute_slots",
     "read_orm_checkpoint",
+    "rotated_box_iou",
     "save_orm_checkpoint",
     "smooth_boxes",
     "smoothing_factor",

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from probe.eval.metrics import rotated_iou
-from probe.orm.box_iou import box_corners_torch, rotated_box_iou
+from probe.orm import rotated_box_iou
+from probe.orm.box_iou import box_corners_torch
 
 
 def iou(a, b):
