@@ -86,8 +86,9 @@ def _as_window(window, name: str = "window") -> np.ndarray:
 def box_corners(boxes) -> np.ndarray:
     """Corners of boxes ``(..., 5)`` = (x, y, theta, w, l) → ``(..., 4, 2)`` in metres, CCW.
 
-    Sizes below 0 are clipped to 0 (an empty box). This is the one place the box
-    convention of the module docstring is written down in code.
+    Sizes below 0 are clipped to 0 (an empty box). This is where the box convention of the
+    module docstring is written down in code; :func:`probe.orm.box_iou.box_corners_torch` is
+    its torch twin for training losses, and a test checks that the two agree.
     """
     boxes = _as_boxes(boxes, "boxes")
     cx, cy, th = boxes[..., 0], boxes[..., 1], boxes[..., 2]

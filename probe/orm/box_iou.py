@@ -18,8 +18,8 @@ import torch
 
 __all__ = ["box_corners_torch", "rotated_box_iou"]
 
-# Unit corners (±1/2) in counter-clockwise order: (+,+), (−,+), (−,−), (+,−).
-_UNIT = ((0.5, 0.5), (-0.5, 0.5), (-0.5, -0.5), (0.5, -0.5))
+# Unit corners (±1/2) in counter-clockwise order, as probe.eval.metrics lays them out: (−,−), (+,−), (+,+), (−,+).
+_UNIT = ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))
 
 
 def box_corners_torch(boxes: torch.Tensor) -> torch.Tensor:

@@ -42,8 +42,8 @@ best-scored box.
 An IoU term (``alpha_iou`` > 0, one box per slot) adds ``α_iou · (1 − IoU)`` of the predicted
 and true boxes in metres (:func:`~probe.orm.box_iou.rotated_box_iou`), window-masked like the
 pose term: the metric Table I reports. Squared error alone is minimised by the mean of the
-boxes a history allows; where those lie on two sides of the robot's path the mean lies on
-neither and scores an IoU near 0, whereas the expected IoU is larger for a box on one side.
+boxes a history allows, which scores a low IoU where those differ; the IoU term scores the box
+as Table I does (trained with it, the model draws a box it is unsure of larger, docs/training.md §4).
 
 Slots: labels are reordered by first contact before scoring (see :mod:`probe.orm.slots`).
 """
@@ -79,8 +79,8 @@ def _coord_weights(value: float | Sequence[float], n: int, name: str) -> torch.T
 class ORMLoss(LossModule):
     """ORM loss: returns a TensorDict with ``loss_contact``, ``loss_static``, ``loss_pose``,
     ``loss_size`` (scalars, already weighted; the trainer sums every ``loss_*`` entry), with
-    several hypotheses also ``loss_hypothesis``, with ``alpha_iou`` > 0 also ``loss_iou``, and ``n_touched`` (mean number of touched
-    obstacles per trajectory, detached, for logging).
+    several hypotheses also ``loss_hypothesis``, with ``alpha_iou`` > 0 also ``loss_iou``, and
+    ``n_touched`` (mean number of touched obstacles per trajectory, detached, for logging).
 
     Input: a trajectory TensorDict of batch ``[..., T]`` with the data-contract keys; if
     ``orm`` is given it is run first (on a shallow copy) to produce the predictions,

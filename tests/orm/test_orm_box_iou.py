@@ -36,7 +36,7 @@ def test_hand_computed(a, b, expected):
 def test_corners_counter_clockwise():
     c = box_corners_torch(torch.tensor([1.0, 2.0, math.pi / 2, 2.0, 1.0]))
     # w = 2 along the box's x axis, which the 90° yaw turns onto the world's y axis.
-    assert torch.allclose(c, torch.tensor([[0.5, 3.0], [0.5, 1.0], [1.5, 1.0], [1.5, 3.0]]), atol=1e-6)
+    assert torch.allclose(c, torch.tensor([[1.5, 1.0], [1.5, 3.0], [0.5, 3.0], [0.5, 1.0]]), atol=1e-6)
 
 
 def test_matches_shapely_batched():
@@ -64,3 +64,10 @@ def test_gradient_by_hand_and_finite_differences():
 def test_bad_shape_is_refused():
     with pytest.raises(ValueError, match="trailing dim of 5"):
         rotated_box_iou(torch.zeros(3, 4), torch.zeros(3, 5))
+
+
+def test_corners_equal_the_evaluation_convention():
+    from probe.eval.metrics import box_corners
+
+    boxes = np.array([[1.0, -0.5, 0.7, 0.4, 1.2], [0.0, 0.3, -2.9, 0.3, -0.1]])  # a negative size is empty
+    np.testing.assert_allclose(box_corners_torch(torch.tensor(boxes)).numpy(), box_corners(boxes), atol=1e-12)
