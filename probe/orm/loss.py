@@ -307,7 +307,7 @@ class ORMLoss(LossModule):
         if hypothesis_term is not None:
             out["loss_hypothesis"] = self.alpha_hypothesis * hypothesis_term.mean()
         if self.alpha_iou > 0:
-            # Labels outside the window are zeroed above (size 0: an empty box), so the IoU there
+            # Labels outside the window are zeroed here (size 0: an empty box), so the IoU there
             # is a finite 0 and where() passes no gradient through it.
             pred_pose, pred_size = denormalize_targets(pose_norm, size_norm, self.config, wrap=False)
             iou = rotated_box_iou(torch.cat([pred_pose, pred_size], -1),

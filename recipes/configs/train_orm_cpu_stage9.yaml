@@ -5,6 +5,8 @@
 # term (loss.alpha_iou, probe.orm.box_iou). Squared error regresses the mean of the boxes a history
 # allows, which scores a low IoU where they differ; the IoU term scores the box as Table I does.
 # The same epoch without it (session 19) left validation where stage 7 was.
+# Measured (session 20): 12 min on 2 AVX2 cores; on this split's 1257 validation obstacles IoU at t_final
+# 0.4178 -> 0.4345, filtered as Table I 0.4448 -> 0.4586; Table I +0.012 +- 0.002 paired over stage 7.
 output_dir: outputs/train_orm_cpu_stage9
 seed: 0
 dataset_dir: [data/collect_cpu_seed5, data/collect_cpu_seed6]
@@ -23,8 +25,8 @@ orm:
   autocast_dtype: null
 loss:
   alpha_pose: [80.0, 10.0, 20.0]
-  # 2, 8 and 32 were tried on the seed-5 split (1 epoch each): 32 and 8 with the squared errors at a tenth
-  # scored alike and above 2 (docs/training.md, §4). Adam's steps do not depend on the loss's overall scale.
+  # On the seed-5 split (1 epoch each, filtered IoU): 2 0.4606, 8 0.4630, 32 0.4646, and 8 with the squared
+  # errors at a tenth 0.4647 (docs/training.md, §4). Adam's steps do not depend on the loss's overall scale.
   alpha_iou: 32.0
 mode_oversampling:
   direct_static: 3.0
