@@ -18,6 +18,10 @@ ours ± CI with the paper's figure in parentheses), ``table.csv`` and ``table_<e
 ``compare_orms`` scores more ORMs on the same rollouts: their rows join ``table.md``, with their
 own ``table_<name>.md/.csv`` and records. ``partial/<difficulty>.json`` holds each finished
 difficulty; after a kill, the same command with ``resume=true`` goes on from the first unfinished one.
+
+``rollouts_from=<an earlier output_dir>`` scores the estimators on that run's saved rollouts instead
+(it must have run with ``keep_episodes`` >= ``n``, and with this config's rollout fields): the same
+files, for a new checkpoint on the very same scenes, at the ORM's cost alone; no figures.
 """
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ from pathlib import Path
 
 import torch
 
-from probe.eval.benchmark import EVAL_SCENE_TAG, BenchmarkConfig, evaluate, write_result
+from probe.eval.benchmark import EVAL_SCENE_TAG, BenchmarkConfig, evaluate, rescore, write_result
 from probe.eval.figures import EpisodeRecord, animate_episode, gl_backend, reconstruction_figure
 from probe.seeding import seed_everything
 
@@ -48,6 +52,10 @@ class Config(BenchmarkConfig):
     # Each finished difficulty is kept in output_dir/partial/; resume: true takes those whose
     # config and checkpoints (by content) are this run's instead of running them again.
     resume: bool = False
+    # The output_dir of an earlier run with keep_episodes >= n: score this config's estimators on
+    # its saved rollouts instead of simulating (probe.eval.benchmark.rescore; minutes, not an hour).
+    # Its rollout fields (seed, checkpoints of π_loc/π_nav, n, num_envs, ...) must be this config's.
+    rollouts_from: str = ""
 
 
 def make_figures(episode_paths, out_dir, *, estimator: str, animations: int, stride: int) -> list[Path]:
@@ -74,11 +82,17 @@ def main(cfg: Config) -> None:
     if "orm" in cfg.compare_orms:
         raise ValueError("compare_orms: the name 'orm' is orm_checkpoint's; pick another")
     orms = ({"orm": cfg.orm_checkpoint} if cfg.orm_checkpoint else {}) | dict(cfg.compare_orms)
-    partial = out / "partial"
-    if not cfg.resume and partial.is_dir():
-        shutil.rmtree(partial)
-    result = evaluate(bench, orms, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None,
-                      state_dir=partial)
+    if cfg.rollouts_from:
+        if Path(cfg.rollouts_from).resolve() == out.resolve():
+            raise ValueError(f"rollouts_from: {cfg.rollouts_from} is this run's output_dir; write elsewhere")
+        # The saved episodes hold the run's answers, not these estimators': no figures from them.
+        result = rescore(bench, orms, cfg.rollouts_from)
+    else:
+        partial = out / "partial"
+        if not cfg.resume and partial.is_dir():
+            shutil.rmtree(partial)
+        result = evaluate(bench, orms, episode_dir=out / "episodes" if cfg.keep_episodes > 0 else None,
+                          state_dir=partial)
     main_estimator = result.estimators[0]
     extra = {"config": dataclasses.asdict(cfg),
              "seeds": {"scene_key": f"RandomState([{EVAL_SCENE_TAG:#x}, {cfg.seed}, difficulty index, scene index])",

@@ -88,6 +88,8 @@ __all__ = [
     "orm_estimator",
     "true_part_estimator",
     "evaluate",
+    "rescore",
+    "ROLLOUT_FIELDS",
     "run_fingerprint",
     "summarise_result",
     "write_result",
@@ -343,11 +345,11 @@ def score_episode(category: str, touched, true_boxes, present, static, predictio
 OfflineEstimator = Callable[[EpisodeRecord], tuple]
 
 
-def score_saved_episodes(paths: Sequence[str | Path],
-                         extra: Mapping[str, OfflineEstimator] | None = None) -> dict[str, list[dict]]:
+def score_saved_episodes(paths: Sequence[str | Path], extra: Mapping[str, OfflineEstimator] | None = None, *,
+                         saved: Sequence[str] | None = None) -> dict[str, list[dict]]:
     """Table I records of saved benchmark episodes, without running the simulator again.
 
-    Scores, with :func:`score_episode`, every estimator whose predictions the episodes hold, and
+    Scores, with :func:`score_episode`, the estimators whose predictions the episodes hold, and
     each ``extra`` one, computed from the episode. An extra estimator may be a different model run
     on ``record.inputs``, or a post-processing of ``record.predictions``. It must be causal: its
     answer at frame t may use only frames up to t.
@@ -356,30 +358,45 @@ def score_saved_episodes(paths: Sequence[str | Path],
         paths: ``.npz`` files written by ``eval_benchmark`` with ``keep_episodes``
             (:class:`~probe.eval.figures.EpisodeRecord`).
         extra: name → ``fn(record) → (boxes (T, K, 5), static_logit (T, K))``.
+        saved: which saved estimators to score (None: all of them); an extra one may take the
+            name of a saved one left out.
     Returns:
         estimator name → records of :func:`~probe.eval.tables.records_from_final`, each with
-        ``scene`` (the benchmark index), ``difficulty`` and ``static_pred`` / ``static_correct``,
-        ready for :func:`~probe.eval.tables.summarise`.
+        ``scene`` (the benchmark index), ``difficulty``, ``policy`` where the episode records it,
+        and ``static_pred`` / ``static_correct``, ready for :func:`~probe.eval.tables.summarise`.
     """
+    return _score_saved(paths, extra, saved)[0]
+
+
+def _score_saved(paths, extra, saved) -> tuple[dict[str, list[dict]], dict[str, int]]:
+    """:func:`score_saved_episodes`, and the unassigned obstacles per estimator."""
     extra = dict(extra or {})
     out: dict[str, list[dict]] = {}
+    unassigned: dict[str, int] = {}
     for path in paths:
         rec = EpisodeRecord.load(path)
-        clash = sorted(set(extra) & set(rec.predictions))
+        names = list(rec.predictions) if saved is None else list(saved)
+        missing = [k for k in names if k not in rec.predictions]
+        if missing:
+            raise ValueError(f"{path}: holds no predictions of {missing} (saved: {sorted(rec.predictions)})")
+        clash = sorted(set(extra) & set(names))
         if clash:
             raise ValueError(f"{path}: extra estimators {clash} have the names of estimators saved in the episode")
-        preds = {k: (v["boxes"], v["static_logit"]) for k, v in rec.predictions.items()}
+        preds = {k: (rec.predictions[k]["boxes"], rec.predictions[k]["static_logit"]) for k in names}
         preds.update({name: fn(rec) for name, fn in extra.items()})
         # The saved contact windows stand in for the touch flags: a window runs from the box's first
         # touch to the last touch of any box, so the windows of the windows are the windows.
-        records, _ = score_episode(_CATEGORY[rec.difficulty], rec.window, rec.true_boxes, rec.present, rec.static,
-                                   preds)
-        scene = int(rec.scene[-1])  # scene_key(...)[-1] is the benchmark index
+        records, info = score_episode(_CATEGORY[rec.difficulty], rec.window, rec.true_boxes, rec.present, rec.static,
+                                      preds)
+        tags = {"scene": int(rec.scene[-1]), "difficulty": rec.difficulty}  # scene_key(...)[-1]: the index
+        if "policy" in rec.info:
+            tags["policy"] = int(rec.info["policy"])
         for name, rs in records.items():
             for r in rs:
-                r.update(scene=scene, difficulty=rec.difficulty)
+                r.update(tags)
             out.setdefault(name, []).extend(rs)
-    return out
+            unassigned[name] = unassigned.get(name, 0) + info["unassigned"][name]
+    return out, unassigned
 
 
 def true_part_estimator(parts: Sequence[str], base: str = "orm") -> OfflineEstimator:
@@ -434,9 +451,10 @@ def orm_estimator(orm, *, mirror_average: bool = True, half_life: float = 0.0) -
                              f"(saved inputs: {sorted(record.inputs)})")
         td = TensorDict({c: torch.as_tensor(np.asarray(record.inputs[c]), dtype=torch.float32)[None]
                          for c in cfg.channels}, [1, len(record.inputs[cfg.channels[0]])])
-        looks = [td, reflect(td.clone())] if mirror_average else [td]
+        batch = torch.cat([td, reflect(td.clone())]) if mirror_average else td  # both looks in one forward
         with torch.no_grad():
-            outs = [[o[0] for o in net(*(look[c] for c in cfg.channels))] for look in looks]
+            raw = net(*(batch[c] for c in cfg.channels))
+        outs = [[o[b] for o in raw] for b in range(batch.shape[0])]
         contact, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
         return smooth_boxes(torch.cat([pose, size], -1), contact, half_life).numpy(), static.numpy()
 
@@ -522,22 +540,8 @@ def _merge(into: BenchmarkResult, part: BenchmarkResult) -> None:
     into.episodes.extend(part.episodes)
 
 
-def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, episode_dir: str | Path | None = None,
-             state_dir: str | Path | None = None, log: Callable[[str], None] | None = print) -> BenchmarkResult:
-    """Runs the benchmark of ``cfg``.
-
-    Args:
-        orms: estimator name → ORM checkpoint; None means ``{"orm": cfg.orm_checkpoint}`` (nothing
-            if that is ""). The baseline joins as ``"baseline"`` when ``cfg.baseline``.
-        episode_dir: where the first ``cfg.keep_episodes`` scenes of each difficulty are saved
-            (``<difficulty>_<i>.npz`` :class:`~probe.eval.figures.EpisodeRecord` + the scene's compiled model ``.mjb``); None saves nothing.
-        state_dir: each finished difficulty is written there (``<difficulty>.json``, atomically) and
-            a later call with the same :func:`run_fingerprint` takes it from there instead of
-            running it again, so a killed run resumes at its first unfinished difficulty. Every
-            difficulty's result goes through that JSON, resumed or not, so both give the same
-            numbers. None: nothing kept.
-        log: progress lines (None: silent).
-    """
+def _checked_estimators(cfg: BenchmarkConfig, orms: Mapping[str, str] | None) -> dict[str, str]:
+    """``orms`` (None: ``{"orm": cfg.orm_checkpoint}``, nothing if that is ""), once ``cfg`` is checked against it."""
     if orms is None:
         orms = {"orm": cfg.orm_checkpoint} if cfg.orm_checkpoint else {}
     if "baseline" in orms:
@@ -556,6 +560,26 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
     bad = {k: v for k, v in cfg.smooth_half_life.items() if not (isinstance(v, (int, float)) and 0 <= v < math.inf)}
     if bad:
         raise ValueError(f"smooth_half_life must map ORM names to half-lives in seconds >= 0, got {bad}")
+    return dict(orms)
+
+
+def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, episode_dir: str | Path | None = None,
+             state_dir: str | Path | None = None, log: Callable[[str], None] | None = print) -> BenchmarkResult:
+    """Runs the benchmark of ``cfg``.
+
+    Args:
+        orms: estimator name → ORM checkpoint; None means ``{"orm": cfg.orm_checkpoint}`` (nothing
+            if that is ""). The baseline joins as ``"baseline"`` when ``cfg.baseline``.
+        episode_dir: where the first ``cfg.keep_episodes`` scenes of each difficulty are saved
+            (``<difficulty>_<i>.npz`` :class:`~probe.eval.figures.EpisodeRecord` + the scene's compiled model ``.mjb``); None saves nothing.
+        state_dir: each finished difficulty is written there (``<difficulty>.json``, atomically) and
+            a later call with the same :func:`run_fingerprint` takes it from there instead of
+            running it again, so a killed run resumes at its first unfinished difficulty. Every
+            difficulty's result goes through that JSON, resumed or not, so both give the same
+            numbers. None: nothing kept.
+        log: progress lines (None: silent).
+    """
+    orms = _checked_estimators(cfg, orms)
     loaded = _load_orms(orms)
     names = list(loaded) + (["baseline"] if cfg.baseline else [])
     result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
@@ -578,6 +602,91 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
                 atomic_write_json(str(_part_path(state_dir, difficulty)), saved)
                 part = _part_from(saved)
         _merge(result, part)
+    return result
+
+
+#: The BenchmarkConfig fields that fix the rollouts (scenes, policies, physics); the rest choose estimators.
+ROLLOUT_FIELDS = ("seed", "controller", "loc_checkpoint", "nav_checkpoints", "n", "num_envs", "time_limit",
+                  "domain_randomization", "scripted_speed")
+
+
+def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: str | Path, *,
+            log: Callable[[str], None] | None = print) -> BenchmarkResult:
+    """The benchmark of ``cfg`` scored on the rollouts of an earlier :func:`evaluate` run, without simulating.
+
+    The ORM only observes, so its answer on a saved episode's inputs is the one it would have
+    given online (:func:`orm_estimator`; ``cfg.mirror_average`` and ``cfg.smooth_half_life`` apply
+    as in :func:`evaluate`); the baseline is the run's own saved answer. A new checkpoint gets its
+    Table I on the very same scenes at the ORM's cost alone.
+
+    Args:
+        orms: estimator name → ORM checkpoint, as for :func:`evaluate`.
+        rollouts_dir: the earlier run's ``output_dir``, as ``eval_benchmark`` writes it:
+            ``metrics.json`` (its config), ``scenes.jsonl`` and ``episodes/`` holding every scene
+            that did not blow up (``keep_episodes >= n``). Its :data:`ROLLOUT_FIELDS` must equal
+            ``cfg``'s, its π_loc and π_nav checkpoints must be ``cfg``'s by content (where its
+            ``partial/`` records them), and it must cover ``cfg.difficulties``.
+    Returns:
+        A :class:`BenchmarkResult` whose ``scenes`` are the run's and whose ``timing`` is the
+        rescoring's (``rescored_from`` names the run); ``episodes`` is empty.
+    """
+    from probe.orm import load_orm_checkpoint
+
+    src = Path(rollouts_dir)
+    orms = _checked_estimators(cfg, orms)
+    metrics_path, scenes_path = src / "metrics.json", src / "scenes.jsonl"
+    for path in (metrics_path, scenes_path):
+        if not path.is_file():
+            raise ValueError(f"rollouts_from: {path} is missing; give the output_dir of a finished eval_benchmark run")
+    ran = json.loads(metrics_path.read_text(encoding="utf-8")).get("config", {})
+    for name in ROLLOUT_FIELDS:
+        if ran.get(name) != _json_round_trip(getattr(cfg, name)):
+            raise ValueError(f"{metrics_path}: config.{name} is {ran.get(name)!r} there and {getattr(cfg, name)!r} "
+                             "here; rescoring needs the same rollouts")
+    absent = [d for d in cfg.difficulties if d not in ran.get("difficulties", [])]
+    if absent:
+        raise ValueError(f"{metrics_path}: the run has no {absent} scenes (config.difficulties "
+                         f"{ran.get('difficulties')})")
+    if cfg.controller == "policy":
+        # Same paths are not the same policies: the run's partial/ records its checkpoints by content.
+        policies = {"loc": cfg.loc_checkpoint} | {f"nav{i}": p for i, p in enumerate(cfg.nav_checkpoints)}
+        for difficulty in cfg.difficulties:
+            part = _part_path(src / "partial", difficulty)
+            if not part.is_file():
+                continue
+            ran_sha = json.loads(part.read_text(encoding="utf-8")).get("fingerprint", {}).get("sha256", {})
+            for name, path in policies.items():
+                if ran_sha.get(name) != file_sha256(path):
+                    raise ValueError(f"{part}: the run's {name} checkpoint is not {path} by content "
+                                     f"(sha256 {str(ran_sha.get(name))[:12]} there); rescoring needs the same rollouts")
+    scenes = [json.loads(line) for line in scenes_path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    def offline(orm, mirror: bool, half_life_s: float) -> OfflineEstimator:
+        # The filter's half-life is in steps of the episode's own dt, as _run_difficulty converts it.
+        return lambda rec: orm_estimator(orm, mirror_average=mirror, half_life=half_life_s / rec.dt)(rec)
+
+    extra = {name: offline(load_orm_checkpoint(path), name in cfg.mirror_average, cfg.smooth_half_life.get(name, 0.0))
+             for name, path in orms.items()}
+    names = list(orms) + (["baseline"] if cfg.baseline else [])
+    result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
+    for difficulty in cfg.difficulties:
+        t_start = time.perf_counter()
+        ran_scenes = [s for s in scenes if s["difficulty"] == difficulty]
+        paths = [src / "episodes" / f"{difficulty}_{s['scene']:04d}.npz" for s in ran_scenes if not s["blowup"]]
+        lost = [p for p in paths if not p.is_file()]
+        if len(ran_scenes) != cfg.n or lost:
+            raise ValueError(f"{src}: holds {len(ran_scenes)} {difficulty} scenes in scenes.jsonl (n = {cfg.n}) and "
+                             f"lacks {len(lost)} of their episodes (first: {lost[0] if lost else None}); run eval_benchmark with "
+                             "keep_episodes >= n to rescore it")
+        records, unassigned = _score_saved(paths, extra, ["baseline"] if cfg.baseline else [])
+        for name in names:
+            result.records[name].extend(records.get(name, []))
+            result.unassigned[name] += unassigned.get(name, 0)
+        result.scenes.extend(ran_scenes)
+        wall = time.perf_counter() - t_start
+        result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
+                                     "rescored_from": str(src)}
+        if log is not None:
+            log(f"{difficulty}: {cfg.n} scenes rescored from {src} in {wall:.1f} s")
     return result
 
 

@@ -303,6 +303,76 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
         eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
 
+def test_rescoring_saved_rollouts_gives_the_runs_table_without_simulating(tmp_path, monkeypatch):
+    import probe.eval.benchmark as bm
+
+    ckpt = _tiny_orm(tmp_path / "tiny.pt")
+    cfg = eval_benchmark.Config(output_dir=str(tmp_path / "run"), controller="scripted", orm_checkpoint=ckpt,
+                                difficulties=["medium"], n=2, num_envs=2, time_limit=4.0, keep_episodes=2,
+                                figures=False, mirror_average=["orm"], smooth_half_life={"orm": 0.5})
+    eval_benchmark.main(cfg)
+
+    def no_simulation(*args):
+        raise AssertionError("rescoring simulated a scene")
+
+    monkeypatch.setattr(bm, "_run_difficulty", no_simulation)
+    again = dataclasses.replace(cfg, output_dir=str(tmp_path / "again"), rollouts_from=cfg.output_dir,
+                                compare_orms={"twin": ckpt}, mirror_average=["orm", "twin"],
+                                smooth_half_life={"orm": 0.5, "twin": 0.5})
+    eval_benchmark.main(again)
+
+    def records(run):
+        lines = (tmp_path / run / "records.jsonl").read_text().splitlines()
+        return [json.loads(line) for line in lines]
+
+    def by(recs, name):
+        return [r for r in recs if r["estimator"] == name]
+
+    ran, rescored = records("run"), records("again")
+    assert by(ran, "orm")  # the scripted trot touches the Medium boxes within 4 s
+    assert by(rescored, "baseline") == by(ran, "baseline")  # the run's own saved answer
+    key = lambda r: (r["scene"], r["obstacle"], r["t_final"], r["policy"])  # noqa: E731
+    assert [key(r) for r in by(rescored, "orm")] == [key(r) for r in by(ran, "orm")]
+    # The offline forward is the online stream's (mirror-averaged, filtered), to float32 rounding.
+    for r_ran, r_new in zip(by(ran, "orm"), by(rescored, "orm")):
+        assert r_new["iou"] == pytest.approx(r_ran["iou"], abs=1e-4)
+        assert [r_new[m] for m in ("x", "y", "theta", "shape")] == pytest.approx(
+            [r_ran[m] for m in ("x", "y", "theta", "shape")], abs=1e-4)
+    assert [dict(r, estimator="orm") for r in by(rescored, "twin")] == by(rescored, "orm")
+    first, second = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("run", "again"))
+    assert second["episodes"] == first["episodes"]
+    assert second["timing"]["per_difficulty"]["medium"]["rescored_from"] == cfg.output_dir
+    assert list(second["estimators"]) == ["orm", "twin", "baseline"]
+
+    with pytest.raises(ValueError, match=r"run/metrics.json: config.seed is 3000 there and 3001 here"):
+        eval_benchmark.main(dataclasses.replace(again, seed=3001))
+    with pytest.raises(ValueError, match=r"the run has no \['hard'\] scenes"):
+        eval_benchmark.main(dataclasses.replace(again, difficulties=["medium", "hard"]))
+    with pytest.raises(ValueError, match="is this run's output_dir"):
+        eval_benchmark.main(dataclasses.replace(again, output_dir=cfg.output_dir))
+    (tmp_path / "run" / "episodes" / "medium_0001.npz").unlink()
+    with pytest.raises(ValueError, match=r"lacks 1 of their episodes .* keep_episodes >= n"):
+        eval_benchmark.main(again)
+
+
+def test_rescoring_refuses_a_run_of_other_policies(tmp_path):
+    import probe.eval.benchmark as bm
+
+    cfg = BenchmarkConfig(orm_checkpoint="", difficulties=["easy"], n=1)  # the shipped π_loc and π_nav
+    run = tmp_path / "run"
+    (run / "partial").mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
+    (run / "scenes.jsonl").write_text("")
+    fingerprint = bm.run_fingerprint(cfg, {})
+    (run / "partial" / "easy.json").write_text(json.dumps({"fingerprint": fingerprint}))
+    with pytest.raises(ValueError, match="holds 0 easy scenes"):  # the policies pass; the scenes are missing
+        bm.rescore(cfg, None, run, log=None)
+    fingerprint["sha256"]["nav2"] = "0" * 64  # as if nav3.pt had been trained again since
+    (run / "partial" / "easy.json").write_text(json.dumps({"fingerprint": fingerprint}))
+    with pytest.raises(ValueError, match=r"partial/easy.json: the run's nav2 checkpoint is not .*nav3.pt by content"):
+        bm.rescore(cfg, None, run, log=None)
+
+
 def test_a_killed_run_resumes_at_its_first_unfinished_difficulty(tmp_path, monkeypatch):
     import probe.eval.benchmark as bm
 
