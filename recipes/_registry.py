@@ -101,6 +101,7 @@ RECIPES: tuple[Recipe, ...] = (
     Recipe("train_orm", configs=("train_orm_cpu", "train_orm_cpu_stage2", "train_orm_cpu_stage3",
                                  "train_orm_cpu_stage4", "train_orm_cpu_stage5", "train_orm_cpu_stage6",
                                  "train_orm_cpu_stage7", "train_orm_cpu_stage8", "train_orm_cpu_stage9",
+                                 "train_orm_cpu_stage10", "train_orm_cpu_stage11",
                                  "train_orm_cpu_hypotheses", "train_orm_cpu_wide",
                                  "train_orm_paper"),
            summary="train the ORM on the curated trajectory dataset (resumable)"),
