@@ -677,10 +677,15 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
             raise ValueError(f"{src}: holds {len(ran_scenes)} {difficulty} scenes in scenes.jsonl (n = {cfg.n}) and "
                              f"lacks {len(lost)} of their episodes (first: {lost[0] if lost else None}); run eval_benchmark with "
                              "keep_episodes >= n to rescore it")
-        records, unassigned = _score_saved(paths, extra, ["baseline"] if cfg.baseline else [])
-        for name in names:
-            result.records[name].extend(records.get(name, []))
-            result.unassigned[name] += unassigned.get(name, 0)
+        last_log = time.perf_counter()
+        for i, path in enumerate(paths):
+            records, unassigned = _score_saved([path], extra, ["baseline"] if cfg.baseline else [])
+            for name in names:
+                result.records[name].extend(records.get(name, []))
+                result.unassigned[name] += unassigned.get(name, 0)
+            if log is not None and time.perf_counter() - last_log > 30:
+                last_log = time.perf_counter()
+                log(f"{difficulty}: {i + 1}/{len(paths)} episodes rescored, {last_log - t_start:.0f} s")
         result.scenes.extend(ran_scenes)
         wall = time.perf_counter() - t_start
         result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
