@@ -647,19 +647,20 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
     if absent:
         raise ValueError(f"{metrics_path}: the run has no {absent} scenes (config.difficulties "
                          f"{ran.get('difficulties')})")
-    if cfg.controller == "policy":
-        # Same paths are not the same policies: the run's partial/ records its checkpoints by content.
-        policies = {"loc": cfg.loc_checkpoint} | {f"nav{i}": p for i, p in enumerate(cfg.nav_checkpoints)}
-        for difficulty in cfg.difficulties:
-            part = _part_path(src / "partial", difficulty)
-            if not part.is_file():
-                continue
-            ran_sha = json.loads(part.read_text(encoding="utf-8")).get("fingerprint", {}).get("sha256", {})
-            for name, path in policies.items():
-                if ran_sha.get(name) != file_sha256(path):
-                    raise ValueError(f"{part}: the run's {name} checkpoint is not {path} by content "
-                                     f"(sha256 {str(ran_sha.get(name))[:12]} there); rescoring needs the same rollouts")
+    # Same paths are not the same policies: the run's partial/ records its checkpoints by content.
+    policy_sha = run_fingerprint(cfg, {})["sha256"]  # π_loc and π_nav only (no ORMs passed)
+    policy_path = {"loc": cfg.loc_checkpoint} | {f"nav{i}": p for i, p in enumerate(cfg.nav_checkpoints)}
+    for difficulty in cfg.difficulties:
+        part = _part_path(src / "partial", difficulty)
+        if not part.is_file():
+            continue
+        ran_sha = json.loads(part.read_text(encoding="utf-8")).get("fingerprint", {}).get("sha256", {})
+        for name, sha in policy_sha.items():
+            if ran_sha.get(name) != sha:
+                raise ValueError(f"{part}: the run's {name} checkpoint is not {policy_path[name]} by content "
+                                 f"(sha256 {str(ran_sha.get(name))[:12]} there); rescoring needs the same rollouts")
     scenes = [json.loads(line) for line in scenes_path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
     def offline(orm, mirror: bool, half_life_s: float) -> OfflineEstimator:
         # The filter's half-life is in steps of the episode's own dt, as _run_difficulty converts it.
         return lambda rec: orm_estimator(orm, mirror_average=mirror, half_life=half_life_s / rec.dt)(rec)
@@ -675,8 +676,8 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
         lost = [p for p in paths if not p.is_file()]
         if len(ran_scenes) != cfg.n or lost:
             raise ValueError(f"{src}: holds {len(ran_scenes)} {difficulty} scenes in scenes.jsonl (n = {cfg.n}) and "
-                             f"lacks {len(lost)} of their episodes (first: {lost[0] if lost else None}); run eval_benchmark with "
-                             "keep_episodes >= n to rescore it")
+                             f"lacks {len(lost)} of their episodes (first: {lost[0] if lost else None}); "
+                             "run eval_benchmark with keep_episodes >= n to rescore it")
         last_log = time.perf_counter()
         for i, path in enumerate(paths):
             records, unassigned = _score_saved([path], extra, ["baseline"] if cfg.baseline else [])
