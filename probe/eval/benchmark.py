@@ -667,7 +667,8 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
 
     extra = {name: offline(load_orm_checkpoint(path), name in cfg.mirror_average, cfg.smooth_half_life.get(name, 0.0))
              for name, path in orms.items()}
-    names = list(orms) + (["baseline"] if cfg.baseline else [])
+    saved = ["baseline"] if cfg.baseline else []  # the only estimator taken from the run's own answers
+    names = list(orms) + saved
     result = BenchmarkResult(names, {k: [] for k in names}, [], {k: 0 for k in names}, {}, [])
     for difficulty in cfg.difficulties:
         t_start = time.perf_counter()
@@ -680,7 +681,7 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
                              "run eval_benchmark with keep_episodes >= n to rescore it")
         last_log = time.perf_counter()
         for i, path in enumerate(paths):
-            records, unassigned = _score_saved([path], extra, ["baseline"] if cfg.baseline else [])
+            records, unassigned = _score_saved([path], extra, saved)
             for name in names:
                 result.records[name].extend(records.get(name, []))
                 result.unassigned[name] += unassigned.get(name, 0)
