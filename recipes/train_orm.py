@@ -31,6 +31,7 @@ from probe.checkpoint import atomic_write_json, file_sha256, load_checkpoint, sa
 from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.eval.metrics import metrics_at_final
+from probe.eval.tables import TABLE_ROWS, scene_row_labels
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint, smooth_boxes
 from probe.orm.mirror_average import combine_looks
 from probe.orm.slots import first_contact_order, permute_slots
@@ -197,12 +198,14 @@ def validate(orm, loss_fn, batches, max_len: int, smooth_half_life: float = 0.0)
     ``iou_final_mirrored`` is the IoU of the mirror-averaged estimate (each trajectory and its
     reflection about y = 0, the second answer reflected back and averaged); ``iou_final_smoothed``
     that estimate's boxes filtered over time with a half-life of ``smooth_half_life`` steps
-    (:func:`~probe.orm.smooth_boxes`), which is how ``eval_benchmark_cpu`` streams the ORM. The
-    other metrics are the model's own answer.
+    (:func:`~probe.orm.smooth_boxes`), which is how ``eval_benchmark_cpu`` streams the ORM, and
+    ``iou_smoothed_<row>`` the same per Table I row (``easy_movable`` … ``hard_static_2``, NaN for a
+    row without obstacles), for choosing on validation by row. The other metrics are the model's
+    own answer.
     """
     orm.eval()
     mirror = MirrorCorridor(1.0)
-    sums, n_traj, ious, ious_m, ious_s, xs, ys = {}, 0, [], [], [], [], []
+    sums, n_traj, ious, ious_m, ious_s, xs, ys, rows = {}, 0, [], [], [], [], [], []
     for batch in batches:
         batch = _crop(batch, max_len)
         out = loss_fn(batch)
@@ -229,6 +232,8 @@ def validate(orm, loss_fn, batches, max_len: int, smooth_half_life: float = 0.0)
         averaged = torch.cat([pose_m, size_m], -1)
         ious_m.append(metrics_at_final(averaged, truth, contact).iou[ok])
         ious_s.append(metrics_at_final(smooth_boxes(averaged, contact_m, smooth_half_life), truth, contact).iou[ok])
+        labels = scene_row_labels(ob["present"][:, 0], ob["static"][:, 0], ob["pose"][:, 0, :, 0])  # (B, M) scene slots
+        rows.append(np.take_along_axis(labels, perm.numpy(), -1)[ok])
     orm.train()
     res = {k: v / max(n_traj, 1) for k, v in sums.items()}
     res["loss"] = sum(res.values())
@@ -239,6 +244,12 @@ def validate(orm, loss_fn, batches, max_len: int, smooth_half_life: float = 0.0)
                 "x_error_final": float(np.nanmean(np.concatenate(xs))) if iou.size else float("nan"),
                 "y_error_final": float(np.nanmean(np.concatenate(ys))) if iou.size else float("nan"),
                 "n_obstacles": int(iou.size)})
+    if iou.size:
+        row_of, iou_s = np.concatenate(rows), np.concatenate(ious_s)
+        for category, kind in TABLE_ROWS:
+            sel = row_of == f"{category} {kind}"
+            key = f"iou_smoothed_{category}_{kind}".lower().replace(" ", "_")
+            res[key] = float(np.nanmean(iou_s[sel])) if sel.any() else float("nan")
     return res
 
 

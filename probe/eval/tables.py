@@ -42,6 +42,7 @@ __all__ = [
     "student_t_quantile",
     "mean_ci",
     "static_type_labels",
+    "scene_row_labels",
     "records_from_final",
     "RowSummary",
     "summarise",
@@ -188,6 +189,25 @@ def static_type_labels(is_static, x, *, category: str, present=None) -> np.ndarr
         labels = np.where(ranked, numbered, labels)
     labels[~present] = ""
     return labels
+
+
+def scene_row_labels(present, static, x) -> np.ndarray:
+    """Table I row of each obstacle of a batch of scenes: ``(B, N)`` → ``(B, N)`` str (object).
+
+    The category follows from how many boxes a scene holds (Easy 1, Medium 2, Hard 3), the type
+    from :func:`static_type_labels`; labels read ``"Hard Static 1"`` and the like, ``""`` for absent
+    obstacles and scenes of no category (no box, or more than three).
+    """
+    present, static, x = (np.asarray(a.detach().cpu().numpy() if hasattr(a, "detach") else a) for a in (present, static, x))
+    if not present.shape == static.shape == x.shape or present.ndim != 2:
+        raise ValueError(f"present, static and x must all be (B, N), got {present.shape}, {static.shape}, {x.shape}")
+    out = np.full(present.shape, "", dtype=object)
+    for b, n_boxes in enumerate(present.astype(bool).sum(-1)):
+        if 1 <= n_boxes <= len(CATEGORIES):
+            category = CATEGORIES[n_boxes - 1]
+            types = static_type_labels(static[b], np.where(present[b], x[b], 0.0), category=category, present=present[b])
+            out[b] = np.where(types != "", np.char.add(category + " ", types.astype(str)).astype(object), "")
+    return out
 
 
 def records_from_final(final: FinalMetrics, category: str, types) -> list[dict]:

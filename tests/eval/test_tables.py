@@ -163,3 +163,17 @@ def test_records_from_final_end_to_end():
     assert recs[1]["iou"] == pytest.approx(0.2 / 0.6)          # 0.4-wide boxes 0.2 apart: 0.2/0.6
     table = metrics_table(summarise(recs))
     assert [row["n"] for row in table] == [0, 0, 0, 0, 1, 0, 1]
+
+
+def test_scene_row_labels_by_box_count_and_x():
+    from probe.eval.tables import scene_row_labels
+
+    present = np.array([[1, 0, 0], [1, 1, 0], [1, 1, 1], [0, 0, 0]], bool)
+    static = np.array([[0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 0]], bool)
+    x = np.array([[1.0, 0, 0], [1, 2, 0], [1, 2.5, 2.0], [0, 0, 0]])
+    assert scene_row_labels(present, static, x).tolist() == [
+        ["Easy Movable", "", ""], ["Medium Movable", "Medium Static", ""],
+        ["Hard Movable", "Hard Static 2", "Hard Static 1"],  # the static box nearer the start is Static 1
+        ["", "", ""]]
+    with pytest.raises(ValueError, match=r"\(B, N\)"):
+        scene_row_labels(present, static, x[:3])

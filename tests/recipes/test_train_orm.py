@@ -138,6 +138,35 @@ def test_mirrored_validation_averages_each_answer_with_its_reflection():
     assert lagged["iou_final_smoothed"] != pytest.approx(equivariant["iou_final_mirrored"], abs=1e-4)
 
 
+def test_validation_by_table_row_averages_the_rows_obstacles():
+    from probe.eval.tables import TABLE_ROWS, scene_row_labels
+
+    ds = TrajectoryDataset(FIXTURE)
+    batches = list(ds.batches(3))
+    for b in batches:  # the first box present in each scene gets a contact window
+        first = b["obstacles", "present"][:, 0].int().argmax(-1)
+        b["obstacles", "contact"][torch.arange(b.shape[0]), 5:20, first] = 1
+    loss_fn, stub = ORMLoss(ORM(TINY)), _BoxStub(None)
+    whole = validate(stub, loss_fn, batches, 10_000, smooth_half_life=5.0)
+    # By hand: each trajectory alone gives its one obstacle's IoU, and scene_row_labels its row.
+    by_row = {}
+    for b in batches:
+        for i in range(b.shape[0]):
+            one = b[i:i + 1]
+            first = int(one["obstacles", "present"][0, 0].int().argmax())
+            row = scene_row_labels(one["obstacles", "present"][:, 0], one["obstacles", "static"][:, 0],
+                                   one["obstacles", "pose"][:, 0, :, 0])[0, first]
+            by_row.setdefault(row, []).append(validate(stub, loss_fn, [one], 10_000, smooth_half_life=5.0)["iou_final_smoothed"])
+    assert by_row and "" not in by_row
+    for category, kind in TABLE_ROWS:
+        got = whole[f"iou_smoothed_{category}_{kind}".lower().replace(" ", "_")]
+        want = by_row.get(f"{category} {kind}")
+        if want is None:
+            assert got != got  # NaN: no obstacle of that row
+        else:
+            assert got == pytest.approx(sum(want) / len(want), abs=1e-6)
+
+
 def test_stops_after_the_epoch_that_passes_max_wall_minutes(tmp_path):
     out = str(tmp_path / "orm")
     # A limit of ~0 s: the first epoch ends past it, so 1 of 3 epochs runs.
