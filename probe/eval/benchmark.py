@@ -131,6 +131,10 @@ class BenchmarkConfig:
     domain_randomization: bool = True
     scripted_speed: float = 0.3
     orm_precision: Literal["fp32", "bf16", "int8", "auto"] = "fp32"  # StreamingORM's; timing records the resolved one
+    # False: run each ORM once over each finished episode (one causal forward, fp32, as rescoring does)
+    # instead of streaming it step by step. The ORM only observes, so the answers are the online
+    # ones (to float32 rounding) at a fraction of the cost; orm_precision then does not apply.
+    orm_online: bool = True
     # Estimators (ORM names: "orm", or those passed to evaluate) run with mirror test-time averaging
     # (probe.orm.MirrorAveragedStream): each scene is also read reflected about the corridor's
     # centre line and the two answers averaged, at twice the ORM's cost.
@@ -248,12 +252,33 @@ def build_benchmark_env(cfg: BenchmarkConfig, difficulty: str, num_envs: int):
 
 # ----------------------------------------------------------------------------- estimators
 class _Estimator:
-    """Uniform adapter: ``step(frame (batch [B]), is_init (B,)) → (contact (B,K), static (B,K), boxes (B,K,5))``."""
+    """Uniform adapter: ``step(frame (batch [B]), is_init (B,)) → (contact (B,K), static (B,K), boxes (B,K,5))``.
+
+    An ``offline`` estimator is not stepped: ``episode(inputs)`` answers a finished episode at once,
+    ``inputs`` channel → (T, d) → ``(contact (T, K), static (T, K), boxes (T, K, 5))``.
+    """
 
     n_slots: int
+    offline = False
 
     def step(self, frame: TensorDictBase, is_init: torch.Tensor):
         raise NotImplementedError
+
+
+class _EpisodeORMEstimator(_Estimator):
+    """An ORM run once over each finished episode (``orm_online: false``), as :func:`orm_estimator` runs it."""
+
+    offline = True
+
+    def __init__(self, orm, mirror_average: bool = False, half_life: float = 0.0):
+        from probe.orm import ORM
+
+        self.net = (orm.module if isinstance(orm, ORM) else orm).eval()
+        self.mirror_average, self.half_life = mirror_average, half_life
+        self.n_slots = self.net.config.n_slots
+
+    def episode(self, inputs: Mapping[str, np.ndarray]):
+        return _episode_answer(self.net, inputs, self.mirror_average, self.half_life)
 
 
 class _ORMEstimator(_Estimator):
@@ -437,28 +462,38 @@ def orm_estimator(orm, *, mirror_average: bool = True, half_life: float = 0.0) -
     ``half_life`` (steps, 0: none) filters the boxes with :func:`~probe.orm.smooth_boxes`
     (``eval_benchmark``'s ``smooth_half_life``, there in seconds).
     """
-    from probe.orm import ORM, smooth_boxes
-    from probe.orm.mirror_average import combine_looks
+    from probe.orm import ORM
 
     net = (orm.module if isinstance(orm, ORM) else orm).eval()
     cfg = net.config
-    reflect = MirrorCorridor(1.0)
 
     def estimate(record: EpisodeRecord):
         missing = [c for c in cfg.channels if c not in record.inputs]
         if missing:
             raise ValueError(f"{record.source_dir}: episode {record.scene} holds no input(s) {missing} "
                              f"(saved inputs: {sorted(record.inputs)})")
-        td = TensorDict({c: torch.as_tensor(np.asarray(record.inputs[c]), dtype=torch.float32)[None]
-                         for c in cfg.channels}, [1, len(record.inputs[cfg.channels[0]])])
-        batch = torch.cat([td, reflect(td.clone())]) if mirror_average else td  # both looks in one forward
-        with torch.no_grad():
-            raw = net(*(batch[c] for c in cfg.channels))
-        outs = [[o[b] for o in raw] for b in range(batch.shape[0])]
-        contact, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
-        return smooth_boxes(torch.cat([pose, size], -1), contact, half_life).numpy(), static.numpy()
+        _, static, boxes = _episode_answer(net, record.inputs, mirror_average, half_life)
+        return boxes, static
 
     return estimate
+
+
+@torch.no_grad()
+def _episode_answer(net, inputs: Mapping[str, np.ndarray], mirror_average: bool, half_life: float):
+    """``net`` (an ``ORMNet``) over one whole episode: inputs channel → (T, d) → ``(contact (T, K),
+    static (T, K), boxes (T, K, 5))`` float32 numpy, mirror-averaged and filtered as streamed."""
+    from probe.orm import smooth_boxes
+    from probe.orm.mirror_average import combine_looks
+
+    cfg = net.config
+    td = TensorDict({c: torch.as_tensor(np.asarray(inputs[c]), dtype=torch.float32)[None] for c in cfg.channels},
+                    [1, len(inputs[cfg.channels[0]])])
+    batch = torch.cat([td, MirrorCorridor(1.0)(td.clone())]) if mirror_average else td  # both looks in one forward
+    raw = net(*(batch[c] for c in cfg.channels))
+    outs = [[o[b] for o in raw] for b in range(batch.shape[0])]
+    contact, static, pose, size = (combine_looks(*outs, cfg) if mirror_average else outs[0])[:4]
+    boxes = smooth_boxes(torch.cat([pose, size], -1), contact, half_life)
+    return contact.numpy(), static.numpy(), boxes.numpy()
 
 
 # ----------------------------------------------------------------------------- running
@@ -706,12 +741,15 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     nav_dt = float(env.dt) if hasattr(env, "dt") else float(env.base_env.dt)
     T_max = int(math.ceil(cfg.time_limit / nav_dt - 1e-6))
     estimators: dict[str, _Estimator] = {
-        name: _ORMEstimator(orm, B, cfg.orm_precision, name in cfg.mirror_average,
-                            cfg.smooth_half_life.get(name, 0.0) / nav_dt)
+        name: (_ORMEstimator(orm, B, cfg.orm_precision, name in cfg.mirror_average,
+                             cfg.smooth_half_life.get(name, 0.0) / nav_dt) if cfg.orm_online else
+               _EpisodeORMEstimator(orm, name in cfg.mirror_average, cfg.smooth_half_life.get(name, 0.0) / nav_dt))
         for name, orm in orms.items()}
     if cfg.baseline:
         bcfg = BaselineConfig.from_scene_config(task.scene_config, dt=nav_dt, n_slots=S)
         estimators["baseline"] = _BaselineEstimator(bcfg, B)
+    streamed = {k: e for k, e in estimators.items() if not e.offline}  # stepped with the scenes
+    episodic = {k: e for k, e in estimators.items() if e.offline}  # run once per finished episode
     category = _CATEGORY[difficulty]
     M = len(cfg.nav_checkpoints) if cfg.controller == "policy" else 1
     nq = probe_env.sim.nominal.nq
@@ -760,7 +798,7 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
             buf_qpos[rows, t] = probe_env.sim.qpos
             for k, buf in buf_inputs.items():
                 buf[rows, t] = frame.get(k).numpy()
-            for name, est in estimators.items():
+            for name, est in streamed.items():
                 contact, static, boxes = est.step(frame, is_init)
                 buf_contact[name][rows, t] = contact.float().numpy()
                 buf_static[name][rows, t] = static.float().numpy()
@@ -795,6 +833,11 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
                 done_scenes += 1
                 if blowup:
                     continue
+                if episodic:
+                    inputs = {k: v[b, :n_frames] for k, v in buf_inputs.items()}
+                    for name, est in episodic.items():
+                        (buf_contact[name][b, :n_frames], buf_static[name][b, :n_frames],
+                         buf_pred[name][b, :n_frames]) = est.episode(inputs)
                 preds = {k: (buf_pred[k][b, :n_frames], buf_static[k][b, :n_frames]) for k in estimators}
                 recs, sinfo = score_episode(category, buf_touched[b, :n_frames], buf_true[b, :n_frames],
                                             present0[b], static0[b], preds)
@@ -826,8 +869,9 @@ def _run_difficulty(cfg, difficulty, orms, result: BenchmarkResult, episode_dir,
     result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
                                  "num_envs": B, "nav_steps": steps,
                                  "ms_per_env_step": 1e3 * wall / max(1, steps * B),
-                                 "orm_precision": {k: e.stream.precision for k, e in estimators.items()
-                                                   if isinstance(e, _ORMEstimator)}}
+                                 "orm_precision": {k: e.stream.precision if isinstance(e, _ORMEstimator)
+                                                   else "fp32, whole episodes" for k, e in estimators.items()
+                                                   if isinstance(e, (_ORMEstimator, _EpisodeORMEstimator))}}
     if log is not None:
         log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, B={B})")
 

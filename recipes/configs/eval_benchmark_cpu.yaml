@@ -24,6 +24,10 @@ domain_randomization: true
 # n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean 0.002, max 0.013). On an AVX2-only
 # CPU the emulated bfloat16 made the int8 step 2.5x slower than fp32 (B = 64).
 orm_precision: auto
+# true: the ORM streamed step by step as on a robot (the issue's online run). false: each ORM run once
+# over each finished episode, which gives the same answers (it only observes) at a fraction of the
+# cost: the 3000 scenes took 968 s with no ORM at all on a 2-core AVX-512 EPYC (docs/training.md §5).
+orm_online: true
 # The shipped ORM reads each scene as itself and reflected about the centre line and averages the
 # two answers (probe.orm.MirrorAveragedStream): on the 500-scene run of docs/results.md it was
 # 0.013-0.041 IoU above the plain stage-3 model per row, at twice the ORM's streaming cost.

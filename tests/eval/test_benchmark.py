@@ -303,6 +303,38 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
         eval_benchmark.main(dataclasses.replace(cfg, compare_orms={"orm": ckpt}))
 
 
+def test_orm_run_once_per_episode_answers_as_the_stream(tmp_path):
+    """orm_online: false runs the ORM over each finished episode instead of step by step: the same
+    rollouts, and the same answers to float32 rounding (mirror-averaged and filtered), saved alike."""
+    ckpt = _tiny_orm(tmp_path / "tiny.pt")
+    cfg = eval_benchmark.Config(output_dir=str(tmp_path / "online"), controller="scripted", orm_checkpoint=ckpt,
+                                difficulties=["medium"], n=2, num_envs=2, time_limit=4.0, keep_episodes=2,
+                                figures=False, mirror_average=["orm"], smooth_half_life={"orm": 0.5})
+    eval_benchmark.main(cfg)
+    eval_benchmark.main(dataclasses.replace(cfg, output_dir=str(tmp_path / "episodes"), orm_online=False))
+
+    def records(run, name):
+        lines = (tmp_path / run / "records.jsonl").read_text().splitlines()
+        return [r for r in map(json.loads, lines) if r["estimator"] == name]
+
+    online, offline = records("online", "orm"), records("episodes", "orm")
+    assert online and [(r["scene"], r["obstacle"], r["t_final"]) for r in offline] == [
+        (r["scene"], r["obstacle"], r["t_final"]) for r in online]
+    for a, b in zip(online, offline):
+        assert [b[m] for m in ("iou", "x", "y", "theta", "shape")] == pytest.approx(
+            [a[m] for m in ("iou", "x", "y", "theta", "shape")], abs=1e-4)
+        assert b["static_pred"] == a["static_pred"]
+    assert records("episodes", "baseline") == records("online", "baseline")
+    kept = sorted((tmp_path / "online" / "episodes").glob("*.npz"))
+    assert len(kept) == 2
+    for path in kept:
+        a, b = EpisodeRecord.load(path), EpisodeRecord.load(tmp_path / "episodes" / "episodes" / path.name)
+        for key in ("boxes", "contact_logit", "static_logit"):
+            np.testing.assert_allclose(b.predictions["orm"][key], a.predictions["orm"][key], atol=1e-4)
+    timing = json.loads((tmp_path / "episodes" / "metrics.json").read_text())["timing"]["per_difficulty"]["medium"]
+    assert timing["orm_precision"] == {"orm": "fp32, whole episodes"}
+
+
 def test_rescoring_saved_rollouts_gives_the_runs_table_without_simulating(tmp_path, monkeypatch):
     import probe.eval.benchmark as bm
 
