@@ -27,7 +27,7 @@ orm_precision: auto
 # true: the ORM streamed step by step as on a robot (the issue's online run). false: each ORM run once
 # over each finished episode, which gives the same answers (it only observes) at a fraction of the
 # cost: on a 2-core AVX-512 EPYC Table I took 1225 s with false (968 s with no ORM at all), and gave the
-# same records as scoring the streamed answer (docs/training.md §5).
+# same records as rescoring those rollouts (docs/training.md §5).
 orm_online: true
 # The shipped ORM reads each scene as itself and reflected about the centre line and averages the
 # two answers (probe.orm.MirrorAveragedStream): on the 500-scene run of docs/results.md it was
