@@ -462,17 +462,15 @@ def orm_estimator(orm, *, mirror_average: bool = True, half_life: float = 0.0) -
     ``half_life`` (steps, 0: none) filters the boxes with :func:`~probe.orm.smooth_boxes`
     (``eval_benchmark``'s ``smooth_half_life``, there in seconds).
     """
-    from probe.orm import ORM
-
-    net = (orm.module if isinstance(orm, ORM) else orm).eval()
-    cfg = net.config
+    model = _EpisodeORMEstimator(orm, mirror_average, half_life)
+    channels = model.net.config.channels
 
     def estimate(record: EpisodeRecord):
-        missing = [c for c in cfg.channels if c not in record.inputs]
+        missing = [c for c in channels if c not in record.inputs]
         if missing:
             raise ValueError(f"{record.source_dir}: episode {record.scene} holds no input(s) {missing} "
                              f"(saved inputs: {sorted(record.inputs)})")
-        _, static, boxes = _episode_answer(net, record.inputs, mirror_average, half_life)
+        _, static, boxes = model.episode(record.inputs)
         return boxes, static
 
     return estimate
