@@ -53,7 +53,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from probe.orm import ORM, ORMConfig, ORMLoss, ORMNet, StreamingORM  # noqa: E402
 from probe.orm.model import apply_rope, rope_cis  # noqa: E402
-from probe.orm.streaming import resolve_precision  # noqa: E402
+from probe.orm.streaming import native_bf16_ok, resolve_precision  # noqa: E402
 
 HISTORY = 1500  # 60 s at 25 Hz: the longest episode, the training context
 Q_DEFAULT = torch.tensor((0.0, 0.9, -1.8) * 4)
@@ -264,9 +264,9 @@ def main() -> None:
                 mode = f"{kwargs['precision']}{kv}{threads}"
             rows.append((f"stream {name} {mode}", f"history {HISTORY}, B=1",
                          f"{ms[label]:.3f} ms/step, max |dev| from fp32 {dev[label]:.1e}"))
-        # Headline: the mode eval_benchmark_cpu streams with (precision "auto": int8 where the
-        # CPU has native bfloat16, else the exact fp32 step, which is faster there).
-        head = f"_{resolve_precision('auto')}"
+        # Headline: the mode eval_benchmark_cpu streams with (precision "auto": the faster of the
+        # exact fp32 step and int8 on this CPU, timed by resolve_precision itself).
+        head = f"_{resolve_precision('auto', net, 1)}"
         res[f"stream_ms_{name}"] = res[f"stream_ms_{name}{head}"]
         ratio = ms[head] / ms["_plain"]
         res[f"stream_ratio_{name}"] = round(ratio, 3)
@@ -284,7 +284,7 @@ def main() -> None:
     res["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     res["wall_s"] = round(time.perf_counter() - t_start, 1)
     rows.append(("machine", f"{args.threads} threads", f"{res['bandwidth_gb_s']} GB/s read (50 MB), load "
-                 f"{res['loadavg_1min']}, {res['cpu_capability']}, native bf16 {resolve_precision('auto') == 'int8'}"))
+                 f"{res['loadavg_1min']}, {res['cpu_capability']}, native bf16 {native_bf16_ok()}"))
 
     w = [max(len(r[i]) for r in rows) for i in range(3)]
     print(f"{'measure':<{w[0]}}  {'setting':<{w[1]}}  result")

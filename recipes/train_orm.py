@@ -58,6 +58,9 @@ class LossWeights:
     # Rotated-IoU term α·(1 − IoU) in the window (0: off): the metric of Table I, which the
     # squared errors' mean box misses where a box may lie on either side of the path.
     alpha_iou: float = 0.0
+    # Step weights 1 + late_weight·u over each window (u: 0 at its first step, 1 at its last), which
+    # leans the regression towards the window's end, where Table I scores it (0: uniform, the paper's).
+    late_weight: float = 0.0
 
 
 @dataclass

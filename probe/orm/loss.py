@@ -45,10 +45,18 @@ pose term: the metric Table I reports. Squared error alone is minimised by the m
 boxes a history allows, which scores a low IoU where those differ; the IoU term scores the box
 as Table I does (trained with it, the model draws a box it is unsure of larger, docs/training.md §4).
 
+Weighting the window towards its end (``late_weight`` β > 0): Table I scores a box only at the
+window's last step, where the history holds the most about it, while the loss weighs every step
+of the window alike, and the early steps, whose answer the history cannot yet pin down, carry the
+largest errors. With ``u = (t − t_first_i) / (t_final − t_first_i)`` ∈ [0, 1] the window's steps
+weigh ``1 + β·u`` and ``1/|Δ_i| Σ_t`` becomes the weighted mean ``Σ_t w_t (·) / Σ_t w_t`` in the
+static, pose, size, hypothesis and IoU terms; β = 0 is the paper's uniform mean.
+
 Slots: labels are reordered by first contact before scoring (see :mod:`probe.orm.slots`).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -103,6 +111,7 @@ class ORMLoss(LossModule):
         reorder_slots: reorder labels by first contact (idempotent; False if the data
             pipeline already did).
         alpha_iou: weight of the rotated-IoU term ``1 − IoU`` (0: off; one hypothesis only).
+        late_weight: β ≥ 0 of the window's step weights ``1 + β·u`` (0: uniform, the paper's).
 
     Examples:
         >>> import torch
@@ -164,6 +173,7 @@ class ORMLoss(LossModule):
         hypothesis_epsilon: float = 0.0,
         anchor_hypothesis: bool = False,
         alpha_iou: float = 0.0,
+        late_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.orm = orm
@@ -185,6 +195,9 @@ class ORMLoss(LossModule):
         if alpha_iou > 0 and self.n_hypotheses > 1:
             raise ValueError("alpha_iou > 0 needs one box per slot (n_hypotheses = 1)")
         self.alpha_iou = float(alpha_iou)
+        if not (math.isfinite(late_weight) and late_weight >= 0):
+            raise ValueError(f"late_weight must be a finite number >= 0, got {late_weight!r}")
+        self.late_weight = float(late_weight)
         extra = ["loss_hypothesis"] * (self.n_hypotheses > 1) + ["loss_iou"] * (self.alpha_iou > 0)
         self.out_keys = self.out_keys[:4] + extra + self.out_keys[4:]
         self._in_keys = None
@@ -260,11 +273,12 @@ class ORMLoss(LossModule):
         valid = mask.unsqueeze(-1)  # (..., T, 1)
         win = contact & valid  # (..., T, N)
         n_win = win.sum(-2)  # (..., N)
-        inv_n = 1.0 / n_win.clamp_min(1).to(pose_norm.dtype)
+        step_w = self._window_weights(win, pose_norm.dtype)  # (..., T, N), 0 outside the window
+        inv_w = 1.0 / step_w.sum(-2).clamp_min(1.0)  # the weights are >= 1 inside a window
 
         def window_sum(per_step: torch.Tensor) -> torch.Tensor:
-            # Σ_i 1/|Δ_i| Σ_{t∈Δ_i}; untouched obstacles have an empty window and add 0.
-            return (torch.where(win, per_step, 0.0).sum(-2) * inv_n).sum(-1)
+            # Σ_i Σ_{t∈Δ_i} w_t (·) / Σ_{t∈Δ_i} w_t; untouched obstacles have an empty window and add 0.
+            return (torch.where(win, per_step * step_w, 0.0).sum(-2) * inv_w).sum(-1)
 
         # Zero the labels outside the window first: labels of absent/untouched obstacles may
         # be NaN, and NaN·0 in the backward of where() would poison the gradients.
@@ -315,6 +329,18 @@ class ORMLoss(LossModule):
             out["loss_iou"] = self.alpha_iou * window_sum(1.0 - iou).mean()
         out["n_touched"] = (n_win > 0).sum(-1).to(pose_norm.dtype).mean().detach()
         return TensorDict(out, batch_size=[])
+
+    def _window_weights(self, win: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """Step weights (..., T, N) of the windows ``win`` (..., T, N): 1 + β·u inside, 0 outside."""
+        w = win.to(dtype)
+        if self.late_weight == 0.0:
+            return w
+        T = win.shape[-2]
+        steps = torch.arange(T, device=win.device).view(*([1] * (win.dim() - 2)), T, 1)
+        first = torch.where(win, steps, T).amin(-2, keepdim=True)  # (..., 1, N)
+        last = torch.where(win, steps, -1).amax(-2, keepdim=True)
+        u = (steps - first).to(dtype) / (last - first).clamp_min(1).to(dtype)
+        return w * (1.0 + self.late_weight * u)
 
     def _squared_errors(self, pose_norm, size_norm, pose_t, size_t) -> tuple[torch.Tensor, torch.Tensor]:
         """Weighted squared errors of normalised poses (..., 3) and sizes (..., 2) → (...), (...); yaw wrapped."""

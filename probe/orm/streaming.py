@@ -54,7 +54,7 @@ from .config import CHANNEL_DIMS
 from .model import ORM, ORMNet, out_keys_for, split_decoder_output
 from .normalization import wrap_angle
 
-__all__ = ["StepwiseModule", "StreamingORM", "native_bf16_ok", "resolve_precision"]
+__all__ = ["StepwiseModule", "StreamingORM", "native_bf16_ok", "resolve_precision", "step_seconds"]
 
 _PRECISIONS = ("fp32", "bf16", "int8", "auto")
 _TWO_PI = 2.0 * math.pi
@@ -74,13 +74,49 @@ def native_bf16_ok() -> bool:
         return False
 
 
-def resolve_precision(precision: str) -> str:
-    """``"auto"`` → ``"int8"`` where the CPU runs bfloat16 natively (the int8 kernel and the
-    bfloat16 cache compute in it), else ``"fp32"``: on an AVX2-only CPU the emulated bfloat16
-    made the int8 step ~2.5x slower than fp32 (B = 64, CPU size). Other values pass through."""
+def resolve_precision(precision: str, net: "ORMNet | None" = None, batch_size: int = 1, *,
+                      context: int | None = None, num_threads: int | None = None) -> str:
+    """``"auto"`` → the faster of ``"fp32"`` and ``"int8"`` for ``net`` at ``batch_size`` streams on this
+    CPU, timed (:func:`step_seconds`, a full window, a few seconds at most); ``"int8"`` must beat the
+    exact step by 10 % to be chosen, and is a candidate only where bfloat16 runs natively (its kernel
+    and cache compute in it) and this torch build has the int8 op. Other values pass through.
+
+    Why timed: native bfloat16 is not enough. On an AVX2-only CPU the emulated bfloat16 made the int8
+    step ~2.5x slower than fp32 (B = 64), on session 7's host int8 was 20 % faster, and on an
+    AVX-512-BF16 AMD EPYC (session 23) it was 3x slower at B = 1 and at B = 128 (docs/results.md).
+    """
     if precision != "auto":
         return precision
-    return "int8" if native_bf16_ok() and _int8_ok() else "fp32"
+    if not (native_bf16_ok() and _int8_ok()):
+        return "fp32"
+    if net is None:
+        raise ValueError("precision='auto' is resolved by timing the step: pass the ORMNet and batch size")
+    kw = {"context": context, "num_threads": num_threads}
+    t32, t8 = [], []
+    for _ in range(2):  # interleaved, so that a burst of load hits both modes alike
+        t32.append(step_seconds(net, batch_size, "fp32", **kw))
+        t8.append(step_seconds(net, batch_size, "int8", **kw))
+    return "int8" if min(t8) < 0.9 * min(t32) else "fp32"
+
+
+def step_seconds(net: "ORMNet", batch_size: int, precision: str, *, context: int | None = None,
+                 num_threads: int | None = None, steps: int = 5) -> float:
+    """Median wall time (s) of one :class:`StreamingORM` step of ``net`` for ``batch_size`` streams in
+    ``precision``, with a full ``context`` window (the cost of a stream past its first ``context``
+    steps; the inputs are zeros, which costs what any input costs)."""
+    import statistics
+    import time
+
+    stream = StreamingORM(net, batch_size, context=context, precision=precision, num_threads=num_threads, reset_key=None)
+    stream._t = stream.context  # the window is full: attention spans the whole cache
+    x = [torch.zeros(shape) for _, shape in stream._in_shapes]
+    times = []
+    for i in range(steps + 2):  # two warm-up steps: allocations, oneDNN primitives
+        t0 = time.perf_counter()
+        stream.step(*x)
+        if i >= 2:
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def _int8_ok() -> bool:
@@ -183,7 +219,7 @@ class StreamingORM(StepwiseModule):
         batch_size: number of streams ``B``.
         context: window in steps (default: the model's training context).
         precision: ``"fp32"`` (exact), ``"bf16"`` or ``"int8"`` (linear weights, see module doc),
-            or ``"auto"`` (:func:`resolve_precision`: int8 where bfloat16 is native, else fp32);
+            or ``"auto"`` (:func:`resolve_precision`: the faster of fp32 and int8 here, timed);
             the attribute ``precision`` holds the resolved mode.
         kv_dtype: dtype of the key/value cache; default float32 for ``"fp32"``, bfloat16 for
             the fast modes (halves the attention's memory traffic).
@@ -229,9 +265,9 @@ class StreamingORM(StepwiseModule):
             raise ValueError(f"orm must be an ORM or ORMNet, got {type(orm).__name__}")
         if precision not in _PRECISIONS:
             raise ValueError(f"precision must be one of {_PRECISIONS}, got {precision!r}")
-        precision = resolve_precision(precision)
         if not isinstance(batch_size, int) or batch_size <= 0:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
+        precision = resolve_precision(precision, net, batch_size, context=context, num_threads=num_threads)
         cfg = net.config
         context = cfg.context if context is None else context
         if not isinstance(context, int) or context <= 0:

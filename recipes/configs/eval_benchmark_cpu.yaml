@@ -18,11 +18,12 @@ num_envs: 64
 nthread: 2
 time_limit: 60.0
 domain_randomization: true
-# auto: int8 weights and a bfloat16 cache (StreamingORM's fast mode) where the CPU has native
-# bfloat16, else exact fp32. On such a host int8 was 11 % faster than fp32, and Table I's rows
-# moved by at most 0.001 IoU when the shipped ORM streamed in int8 instead of fp32 (paired runs,
-# n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean 0.002, max 0.013). On an AVX2-only
-# CPU the emulated bfloat16 made the int8 step 2.5x slower than fp32 (B = 64).
+# auto: of exact fp32 and int8 weights with a bfloat16 cache (StreamingORM's fast mode), the one whose
+# step is faster on this CPU at this batch, timed when the stream is built (int8 only where bfloat16 is
+# native, and only if 10 % faster). int8 was 11 % faster on session 7's host, where Table I's rows moved by
+# at most 0.001 IoU against fp32 (paired runs, n=60 per difficulty, same scenes; per-obstacle |ΔIoU| mean
+# 0.002, max 0.013); it was 2.5x slower on an AVX2-only CPU (B = 64) and 3x slower on an AVX-512-BF16 EPYC
+# (B = 128, session 23).
 orm_precision: auto
 # true: the ORM streamed step by step as on a robot (the issue's online run). false: each ORM run once
 # over each finished episode, which gives the same answers (it only observes) at a fraction of the

@@ -72,6 +72,18 @@ def test_hand_computed_values():
     assert YAW_E == pytest.approx(0.0950703, abs=1e-6)  # the yaw error was wrapped
 
 
+def test_late_weight_leans_towards_the_window_end():
+    # Window {1, 2}, β = 2: u = 0 at t=1 and 1 at t=2, weights 1 and 3, each term their weighted mean.
+    out = ORMLoss(late_weight=2.0)(_hand_batch())
+    pose_1, pose_2 = 10 * 0.01 + 20 * YAW_E**2, 5 * 0.04
+    assert out["loss_pose"].item() == pytest.approx((pose_1 + 3 * pose_2) / 4, rel=1e-5)
+    assert out["loss_static"].item() == pytest.approx((softplus(-2.0) + 3 * softplus(1.0)) / 4, rel=1e-5)
+    assert out["loss_size"].item() == pytest.approx(1.5 * (0.04 + 1.0), rel=1e-5)  # the same error at both steps
+    assert out["loss_contact"].item() == pytest.approx(2 * LN2 / 3, rel=1e-5)  # not window-weighted
+    with pytest.raises(ValueError, match="late_weight"):
+        ORMLoss(late_weight=-1.0)
+
+
 def test_contact_inside_window_only():
     out = ORMLoss(contact_over_trajectory=False)(_hand_batch())
     assert out["loss_contact"].item() == pytest.approx(LN2 / 3, rel=1e-5)  # mean BCE over obstacle 0's window

@@ -131,16 +131,39 @@ def test_fast_modes_close_to_fp32(net, precision, kv_dtype):
     assert _max_diff(ref, fast) <= 0.05 * scale
 
 
-def test_auto_precision_is_int8_only_where_bfloat16_is_native(net, monkeypatch):
+def test_auto_precision_is_the_faster_mode_where_bfloat16_is_native(net, monkeypatch):
     import probe.orm.streaming as streaming
 
-    monkeypatch.setattr(streaming, "native_bf16_ok", lambda: False)  # an AVX2-only CPU
+    monkeypatch.setattr(streaming, "native_bf16_ok", lambda: False)  # an AVX2-only CPU: fp32, untimed
+    monkeypatch.setattr(streaming, "step_seconds", lambda *a, **k: pytest.fail("timed on a CPU without native bf16"))
     assert StreamingORM(net, 1, precision="auto").precision == "fp32"
     assert StreamingORM(net, 1, precision="auto").kv_cache.dtype == torch.float32
     monkeypatch.setattr(streaming, "native_bf16_ok", lambda: True)
-    expected = "int8" if streaming._int8_ok() else "fp32"
-    assert StreamingORM(net, 1, precision="auto").precision == expected
+    monkeypatch.setattr(streaming, "_int8_ok", lambda: True)
+    timed = []
+
+    def fake_seconds(speed):  # int8's step time as a share of fp32's
+        def seconds(net_, batch_size, precision, **kw):
+            timed.append((batch_size, precision, kw["context"]))
+            return 1.0 if precision == "fp32" else speed
+        return seconds
+
+    monkeypatch.setattr(streaming, "step_seconds", fake_seconds(0.5))
+    assert streaming.resolve_precision("auto", net, 3, context=8) == "int8"
+    assert timed == [(3, "fp32", 8), (3, "int8", 8)] * 2  # both modes, interleaved, at the caller's batch
+    monkeypatch.setattr(streaming, "step_seconds", fake_seconds(0.95))  # not 10 % faster: the exact step
+    assert streaming.resolve_precision("auto", net, 3) == "fp32"
+    monkeypatch.setattr(streaming, "step_seconds", fake_seconds(3.0))  # the AVX-512-BF16 EPYC of session 23
+    assert StreamingORM(net, 2, precision="auto").precision == "fp32"
+    with pytest.raises(ValueError, match="timing"):
+        streaming.resolve_precision("auto")
     assert streaming.resolve_precision("bf16") == "bf16"  # explicit modes pass through
+
+
+def test_step_seconds_times_a_full_window(net):
+    from probe.orm.streaming import step_seconds
+
+    assert 0.0 < step_seconds(net, 2, "fp32", steps=2) < 5.0
 
 
 def test_bad_arguments(net):
