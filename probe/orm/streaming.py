@@ -77,7 +77,7 @@ def native_bf16_ok() -> bool:
 def resolve_precision(precision: str, net: "ORMNet | None" = None, batch_size: int = 1, *,
                       context: int | None = None, num_threads: int | None = None) -> str:
     """``"auto"`` → the faster of ``"fp32"`` and ``"int8"`` for ``net`` at ``batch_size`` streams on this
-    CPU, timed (:func:`step_seconds`, a full window, a few seconds at most); ``"int8"`` must beat the
+    CPU, timed (:func:`step_seconds`: a full window; 0.5 s at B = 1, 11 s at B = 128 on a busy 2-core host); ``"int8"`` must beat the
     exact step by 10 % to be chosen, and is a candidate only where bfloat16 runs natively (its kernel
     and cache compute in it) and this torch build has the int8 op. Other values pass through.
 
@@ -100,7 +100,7 @@ def resolve_precision(precision: str, net: "ORMNet | None" = None, batch_size: i
 
 
 def step_seconds(net: "ORMNet", batch_size: int, precision: str, *, context: int | None = None,
-                 num_threads: int | None = None, steps: int = 5) -> float:
+                 num_threads: int | None = None, steps: int = 3) -> float:
     """Median wall time (s) of one :class:`StreamingORM` step of ``net`` for ``batch_size`` streams in
     ``precision``, with a full ``context`` window (the cost of a stream past its first ``context``
     steps; the inputs are zeros, which costs what any input costs)."""
