@@ -287,10 +287,14 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
     assert by_name["orm"] and by_name["orm"] == by_name["again"]
     assert (out / "table_again.md").is_file()
     # Mirror averaging changes the answers but not the rollouts: the same obstacles are scored.
+    # ... and a candidate left out of mirror_average is scored raw beside it, with a warning that says so.
     mirrored = eval_benchmark.Config(**{**dataclasses.asdict(cfg), "output_dir": str(tmp_path / "mir"),
-                                        "compare_orms": {}, "mirror_average": ["orm"]})
-    eval_benchmark.main(mirrored)
-    rec_m = [json.loads(line) for line in (tmp_path / "mir" / "records.jsonl").read_text().splitlines()]
+                                        "mirror_average": ["orm"]})
+    with pytest.warns(UserWarning, match=r"'again' is scored without the mirror_average that 'orm' gets"):
+        eval_benchmark.main(mirrored)
+    rec_all = [json.loads(line) for line in (tmp_path / "mir" / "records.jsonl").read_text().splitlines()]
+    rec_m = [r for r in rec_all if r["estimator"] == "orm"]
+    assert [r["y"] for r in rec_all if r["estimator"] == "again"] == [r["y"] for r in by_name["orm"]]
     assert [(r["obstacle"], r["t_final"]) for r in rec_m] == [(r["obstacle"], r["t_final"]) for r in by_name["orm"]]
     assert [r["y"] for r in rec_m] != [r["y"] for r in by_name["orm"]]
     with pytest.raises(ValueError, match=r"mirror_average names \['other'\]"):
