@@ -41,6 +41,8 @@ than eager (Inductor does not generate code for the complex RoPE product).
 from __future__ import annotations
 
 import math
+import statistics
+import time
 from typing import Sequence
 
 import torch
@@ -74,12 +76,13 @@ def native_bf16_ok() -> bool:
         return False
 
 
-def resolve_precision(precision: str, net: "ORMNet | None" = None, batch_size: int = 1, *,
+def resolve_precision(precision: str, net: ORMNet | None = None, batch_size: int = 1, *,
                       context: int | None = None, num_threads: int | None = None) -> str:
-    """``"auto"`` → the faster of ``"fp32"`` and ``"int8"`` for ``net`` at ``batch_size`` streams on this
-    CPU, timed (:func:`step_seconds`: a full window; 0.5 s at B = 1, 11 s at B = 128 on a busy 2-core host); ``"int8"`` must beat the
-    exact step by 10 % to be chosen, and is a candidate only where bfloat16 runs natively (its kernel
-    and cache compute in it) and this torch build has the int8 op. Other values pass through.
+    """``"auto"`` → the faster of ``"fp32"`` and ``"int8"`` for ``net`` at ``batch_size`` streams on
+    this CPU, timed (:func:`step_seconds`, a full window: 0.5 s at B = 1, 11 s at B = 128 on a busy
+    2-core host). ``"int8"`` must beat the exact step by 10 % to be chosen, and is a candidate only
+    where bfloat16 runs natively (its kernel and cache compute in it) and this torch build has the
+    int8 op. Other values pass through.
 
     Why timed: native bfloat16 is not enough. On an AVX2-only CPU the emulated bfloat16 made the int8
     step ~2.5x slower than fp32 (B = 64), on session 7's host int8 was 20 % faster, and on an
@@ -99,14 +102,11 @@ def resolve_precision(precision: str, net: "ORMNet | None" = None, batch_size: i
     return "int8" if min(t8) < 0.9 * min(t32) else "fp32"
 
 
-def step_seconds(net: "ORMNet", batch_size: int, precision: str, *, context: int | None = None,
+def step_seconds(net: ORMNet, batch_size: int, precision: str, *, context: int | None = None,
                  num_threads: int | None = None, steps: int = 3) -> float:
     """Median wall time (s) of one :class:`StreamingORM` step of ``net`` for ``batch_size`` streams in
     ``precision``, with a full ``context`` window (the cost of a stream past its first ``context``
     steps; the inputs are zeros, which costs what any input costs)."""
-    import statistics
-    import time
-
     stream = StreamingORM(net, batch_size, context=context, precision=precision, num_threads=num_threads, reset_key=None)
     stream._t = stream.context  # the window is full: attention spans the whole cache
     x = [torch.zeros(shape) for _, shape in stream._in_shapes]

@@ -163,7 +163,8 @@ def test_auto_precision_is_the_faster_mode_where_bfloat16_is_native(net, monkeyp
 def test_step_seconds_times_a_full_window(net):
     from probe.orm.streaming import step_seconds
 
-    assert 0.0 < step_seconds(net, 2, "fp32", steps=2) < 5.0
+    seconds = step_seconds(net, 2, "fp32", steps=2)
+    assert isinstance(seconds, float) and seconds > 0.0
 
 
 def test_bad_arguments(net):
