@@ -1,6 +1,6 @@
 """Dataset layer throughput: collection rate (worker processes and Ray), disk use, sampling rate.
 
-    python benchmarks/dataset.py [--trajectories 16] [--workers 2] [--num-envs 8] [--time-limit 60]
+    python benchmarks/dataset.py [--trajectories 64] [--workers 2] [--num-envs 32] [--time-limit 60]
 
 1. Collects the same ``--trajectories`` episodes (same seed, so the same scenes and policies) with
    the three shipped π_nav policies over π_loc (``--policies shipped``, the default when they are
@@ -9,6 +9,11 @@
    (worker start-up included, the driver's imports not), and the steady-state rate: the measured
    one divided by the share of scene-steps that belonged to a stored episode (a short run's
    scenes idle at its end, waiting for the longest episode; a large run's never do).
+   Beside it, raw MuJoCo on the same scenes: each of the first ``--raw-episodes`` stored
+   trajectories is rebuilt from its scene seed and stepped with ``mj_step`` alone, one core,
+   its recorded joint positions as the targets. The physics limit of the cores is then
+   ``workers x raw control steps/s x 3600 / control steps per stored trajectory`` and
+   ``ratio_to_physics_limit`` the steady-state rate over it.
 2. Bytes per trajectory on disk (file sizes, and allocated blocks) and per 25 Hz frame.
 3. Windows/s and whole trajectories/s sampled from the on-disk replay buffer (one torch thread);
    with ``--dataset DIR`` also disk use and sampling of an existing (e.g. the full CPU) dataset.
@@ -65,6 +70,40 @@ def run(backend: str, root: Path, args) -> dict:
             "success_rate": float(ds.meta["success"].float().mean())}
 
 
+def raw_physics(root: Path, args, episodes: int) -> float:
+    """Control steps/s of ``mj_step`` alone (one core) over stored trajectories' own scenes.
+
+    Each trajectory's episode is rebuilt from its scene seed and difficulty
+    (:func:`probe.data.recording.episode_from_seed`) into one ``MjData``, and stepped
+    ``substeps`` at a time with the recorded joint positions of the next frame as the targets,
+    so the robot walks into the same boxes as the policies did."""
+    import mujoco
+    import numpy as np
+
+    from probe.data.recording import episode_from_seed
+    from probe.envs.factory import build_env
+
+    ds = TrajectoryDataset(root)
+    env = build_env(EnvConfig(num_envs=1, nthread=1, difficulty=["easy", "medium", "hard"],
+                              time_limit=args.time_limit), 0)
+    sim, names = env.sim, ds.names("difficulty")
+    steps, seconds = 0, 0.0
+    for i in range(min(episodes, len(ds))):
+        meta = ds.meta[i]
+        sim.set_episode(0, episode_from_seed(env.task, int(meta["scene_seed"]), names[int(meta["difficulty"])]))
+        model, data = sim.models[0], mujoco.MjData(sim.models[0])
+        mujoco.mj_setState(model, data, sim.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        targets = ds[i].get("joint_pos").numpy().astype(np.float64)
+        targets = np.repeat(targets, CollectionSpec().record_every, 0)[: int(meta["steps"])]
+        t0 = time.perf_counter()
+        for q in targets:
+            data.ctrl[:] = q
+            mujoco.mj_step(model, data, nstep=sim.substeps)
+        seconds += time.perf_counter() - t0
+        steps += len(targets)
+    return steps / seconds
+
+
 def disk(root: Path, n: int, frames: int) -> dict:
     files = [p for p in (root / "shards").rglob("*") if p.is_file()]
     size = sum(p.stat().st_size for p in files)
@@ -92,9 +131,10 @@ def sampling(root: Path, batch: int, window: int, seconds: float = 3.0) -> dict:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--trajectories", type=int, default=32)
+    p.add_argument("--trajectories", type=int, default=64)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--num-envs", type=int, default=32, help="scenes per worker (collect_cpu's 32)")
+    p.add_argument("--raw-episodes", type=int, default=16, help="stored trajectories replayed by raw MuJoCo")
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--window", type=int, default=64)
@@ -116,6 +156,16 @@ def main():
                   f"{r['steady_trajectories_per_hour']:.0f} steady-state (scenes busy {r['busy_share']:.0%}); "
                   f"{r['control_steps_per_s']:.0f} control steps/s ({r['steps']} steps, {r['collect_s']:.1f} s "
                   f"collecting, {r['wall_s']:.1f} s with the driver; success {r['success_rate']:.0%})")
+        proc = result["processes"]
+        raw = raw_physics(tmp / "processes", args, args.raw_episodes)
+        per_traj = proc["steps"] / args.trajectories
+        limit = args.workers * raw * 3600 / per_traj
+        result.update(raw_control_steps_per_s=raw, physics_limit_trajectories_per_h=limit,
+                      trajectories_per_h=proc["steady_trajectories_per_hour"],
+                      ratio_to_physics_limit=proc["steady_trajectories_per_hour"] / limit)
+        print(f"      raw: {raw:.0f} control steps/s of MuJoCo alone on one core, same scenes; "
+              f"{per_traj:.0f} control steps per trajectory: the {args.workers} cores' limit is "
+              f"{limit:.0f} trajectories/h, collection reaches {result['ratio_to_physics_limit']:.3f} of it")
         d = disk(tmp / "processes", args.trajectories, result["processes"]["frames"])
         result.update(d)
         print(f"     disk: {d['bytes_per_trajectory'] / 1024:.1f} KiB per trajectory "
@@ -135,6 +185,9 @@ def main():
                   f"{d['trajectories_per_s']:.0f} whole trajectories/s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    from host import cpu_model  # benchmarks/host.py, beside this script
+
+    result.update(cpu=cpu_model(), load_avg_1m=round(os.getloadavg()[0], 2))
     print(json.dumps(result))
 
 

@@ -147,7 +147,9 @@ class ControllerMixture(TensorDictModuleBase):
             rows = (index == p).nonzero().squeeze(-1)
             if rows.numel() == 0:
                 continue
-            sub = ctrl(td[rows])
+            # Only what the controller reads (its in_keys, and its state: its out_keys) is indexed;
+            # indexing the env's whole TensorDict cost more than the controllers' networks.
+            sub = ctrl(td.select(*ctrl.in_keys, *ctrl.out_keys, strict=False)[rows])
             for key in ctrl.out_keys:
                 value = sub.get(key)
                 if key not in td.keys(include_nested=True):

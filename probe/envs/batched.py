@@ -30,7 +30,9 @@ class BatchedScenes:
         task: the composer task that builds the scene and samples episodes.
         num_envs: B.
         nthread: C threads stepping the scenes (2 on the project's 2-core machines).
-        chunk_size: scenes a thread takes at a time (None: MuJoCo's default, B / (10 nthread)).
+        chunk_size: scenes a thread takes at a time (None: B / nthread, one chunk per thread: MuJoCo's
+            default of B / (10 nthread) made a control step of 32 scenes on one thread 8.0 ms against
+            6.2 ms, with the same results, since every scene steps on its own).
     """
 
     def __init__(self, task: ProbeTask, num_envs: int, nthread: int = 2, chunk_size: int | None = None):
@@ -45,7 +47,7 @@ class BatchedScenes:
         self.nthread = max(1, min(nthread, num_envs))
         self._datas = [mujoco.MjData(self.nominal) for _ in range(self.nthread)]
         self._rollout = rollout.Rollout(nthread=self.nthread)
-        self.chunk_size = chunk_size
+        self.chunk_size = chunk_size if chunk_size is not None else -(-num_envs // self.nthread)
         self.nstate = mujoco.mj_stateSize(self.nominal, _STATE)
         m = self.nominal
         self._qpos = slice(1, 1 + m.nq)

@@ -95,6 +95,8 @@ class HierarchyController(TensorDictModuleBase):
     def __init__(self, loc: LocoPolicy, nav: NavPolicy, decimation: int = 2, deterministic: bool = True):
         super().__init__()
         self.loc, self.nav = loc.eval(), nav.eval()
+        # Built once: the deployed modules share the policies' weights (see their docstrings).
+        self.loc_deployed, self.nav_deployed = loc.deployed, nav.deployed
         self.decimation = decimation
         self.exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         cfg = nav.config
@@ -122,28 +124,33 @@ class HierarchyController(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         t, command, loc_hist, nav_buf = self._state(td)
         init = td["is_init"].reshape(-1)
-        t = torch.where(init, torch.zeros_like(t), t)
-        command = torch.where(init[:, None], torch.zeros_like(command), command)
-        loc_hist = torch.where(init[:, None], torch.zeros_like(loc_hist), loc_hist)
-        nav_buf = torch.where(init[:, None, None], torch.zeros_like(nav_buf), nav_buf)
+        if bool(init.any()):  # episodes start: their histories and command restart from zero
+            t = torch.where(init, torch.zeros_like(t), t)
+            command = torch.where(init[:, None], torch.zeros_like(command), command)
+            loc_hist = torch.where(init[:, None], torch.zeros_like(loc_hist), loc_hist)
+            nav_buf = torch.where(init[:, None, None], torch.zeros_like(nav_buf), nav_buf)
         with set_exploration_type(self.exploration):
             due = t % self.decimation == 0
             if bool(due.any()):
                 # The navigation step: its observation carries the previous command (zero at the start).
+                # π_nav runs on every scene of the batch and the due ones take its command: on a
+                # sub-batch the matrix products round differently (another GEMM shape), which
+                # would change the recorded data.
                 obs = nav_observation(td["pose"], td["planar_vel"], command)
                 shifted = torch.cat([nav_buf[:, 1:], obs[:, None]], 1)
                 nav_buf = torch.where(due[:, None, None], shifted, nav_buf)
                 nav_td = td.empty()
                 nav_td.set("nav_history", nav_buf[:, self.taps].flatten(1))
-                new = self.nav.actor(nav_td)["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
+                # DeployedNav: the actor's deterministic command without its distribution (same bits);
+                # under RANDOM it runs the actor itself.
+                new = self.nav_deployed(nav_td)["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
                 command = torch.where(due[:, None], new, command)
             # π_loc's inputs as loc_transforms and NavigationEnv build them.
             proprio = torch.cat([td["gravity"], td["joint_pos"] - _Q0, 0.05 * td["joint_vel"], td["prev_action"]], -1)
             loc_hist = torch.cat([loc_hist[:, PROPRIO_DIM:], proprio], -1)
-            loc_td = td.empty()
-            loc_td.update({"loc_history": loc_hist, "loc_obs": loc_observation(proprio, command, td["clock"]),
-                           "clock": td["clock"], "command": command})
-            action = self.loc.policy(loc_td)["action"]
+            # π_loc always acts deterministically (DeployedLoco: the student, then the actor's mean).
+            action = self.loc_deployed.act(loc_hist, loc_observation(proprio, command, td["clock"]), td["clock"],
+                                           command)
         td.set("command", command)
         td.set("action", action)
         td.set(("hier", "t"), t + 1)
