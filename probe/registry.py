@@ -116,6 +116,14 @@ class Recipe:
         """Caches ``module.Config``'s schema with the hashes of the files it was built from."""
         schema = schema_of(module.Config)
         names = {module.__name__} | {name.split(":")[0] for name in schema["classes"]}
+        # A config class inherits fields from its bases' modules (eval_benchmark's Config from
+        # probe.eval.benchmark): an edit there must invalidate the cache too.
+        for name in schema["classes"]:
+            mod, _, qual = name.partition(":")
+            cls = sys.modules.get(mod)
+            for part in qual.split("."):
+                cls = getattr(cls, part, None)
+            names |= {base.__module__ for base in getattr(cls, "__mro__", ()) if base.__module__ != "builtins"}
         sources = {}
         for name in sorted(names):
             f = getattr(sys.modules.get(name), "__file__", None)

@@ -25,6 +25,7 @@ STREAM_EVAL_ENV + d)``; they do depend on the batching. π_nav policy of scene `
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -110,6 +111,11 @@ class BenchmarkConfig:
     orm_deploy: DeployOverrides = field(default_factory=DeployOverrides)
     keep_episodes: int = constrained(2, ge=0)
     torch_threads: int = constrained(1, ge=1)
+    # Worker processes per difficulty: worker w runs scenes w, w + W, ... on num_envs / W envs with
+    # one physics thread. Processes, since MuJoCo's threads share one process badly (a control step
+    # of 64 scenes on 2 threads took about as long as on 1) and torch's Python runs on one core.
+    # Part of the rollouts: the batch each scene steps in sets the networks' rounding.
+    workers: int = constrained(1, ge=1)
 
 
 def scene_key(seed: int, difficulty: str, index: int) -> list[int]:
@@ -392,7 +398,10 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
                 log(f"{difficulty}: resumed from {_part_path(state_dir, difficulty)}")
         if part is None:
             part = BenchmarkResult.empty(names)
-            _run_difficulty(cfg, difficulty, loaded, part, episode_dir, log)
+            if cfg.workers == 1:
+                _run_difficulty(cfg, difficulty, loaded, part, episode_dir, log)
+            else:
+                _run_sharded(cfg, difficulty, orms, part, episode_dir, log)
             if state_dir is not None:
                 # Through JSON and back, so that a fresh difficulty and a resumed one are the same data.
                 # NaN stays NaN here (json_ready would make it None), as the records hold it.
@@ -408,7 +417,9 @@ def evaluate(cfg: BenchmarkConfig, orms: Mapping[str, str] | None = None, *, epi
 
 #: The BenchmarkConfig fields that fix the rollouts (scenes, policies, physics); the rest choose estimators.
 ROLLOUT_FIELDS = ("seed", "controller", "loc_checkpoint", "nav_checkpoints", "n", "num_envs", "time_limit",
-                  "domain_randomization", "scripted_speed")
+                  "domain_randomization", "scripted_speed", "workers")
+#: Their values in runs from before a field existed.
+_ROLLOUT_DEFAULTS = {"workers": 1}
 
 
 def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: str | Path, *,
@@ -439,7 +450,7 @@ def rescore(cfg: BenchmarkConfig, orms: Mapping[str, str] | None, rollouts_dir: 
             raise ValueError(f"rollouts_from: {path} is missing; give the output_dir of a finished eval_benchmark run")
     ran = json.loads(metrics_path.read_text(encoding="utf-8")).get("config", {})
     for name in ROLLOUT_FIELDS:
-        if ran.get(name) != _json_round_trip(getattr(cfg, name)):
+        if ran.get(name, _ROLLOUT_DEFAULTS.get(name)) != _json_round_trip(getattr(cfg, name)):
             raise ValueError(f"{metrics_path}: config.{name} is {ran.get(name)!r} there and {getattr(cfg, name)!r} "
                              "here; rescoring needs the same rollouts")
     absent = [d for d in cfg.difficulties if d not in ran.get("difficulties", [])]
@@ -494,25 +505,79 @@ class _BenchmarkScenes:
     """The scene stream of one difficulty: scene ``i`` from ``RandomState(scene_key(seed, d, i))``,
     π_nav ``i % M`` of the round robin."""
 
-    def __init__(self, cfg: BenchmarkConfig, difficulty: str, task, n_policies: int):
+    def __init__(self, cfg: BenchmarkConfig, difficulty: str, task, n_policies: int, shard: tuple[int, int] = (0, 1)):
         self.cfg, self.difficulty, self.task, self.m = cfg, difficulty, task, n_policies
-        self.next = 0
+        self.next, self.step = shard  # scenes shard[0], shard[0] + shard[1], ...
 
     def __call__(self) -> Scene | None:
         i = self.next
         if i >= self.cfg.n:
             return None
-        self.next += 1
+        self.next += self.step
         spec = self.task.sample_episode(np.random.RandomState(scene_key(self.cfg.seed, self.difficulty, i)))
         return Scene(spec=spec, tag=i, policy=i % self.m)
 
 
-def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor], result: BenchmarkResult,
-                    episode_dir, log) -> None:
-    """Runs ``cfg.n`` scenes of ``difficulty`` through :func:`~probe.eval.rollout.run_rollouts`,
-    scoring each finished episode (:func:`~probe.eval.scoring.score_episode`) into ``result``."""
+def _shard_size(n: int, shard: tuple[int, int]) -> int:
+    w, n_w = shard
+    return len(range(w, n, n_w))
+
+
+def _run_shard(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str], shard: tuple[int, int],
+               episode_dir) -> BenchmarkResult:
+    """One worker process of :func:`_run_sharded`: its scenes on its share of the envs."""
+    import torch
+
+    torch.set_num_threads(cfg.torch_threads)
+    loaded = load_reconstructors(cfg, orms)
+    part = BenchmarkResult.empty(list(loaded) + (["baseline"] if cfg.baseline else []))
+    # One physics thread per worker: the workers are the parallelism.
+    _run_difficulty(dataclasses.replace(cfg, nthread=1), difficulty, loaded, part, episode_dir, None, shard=shard)
+    return part
+
+
+def _run_sharded(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str], result: BenchmarkResult,
+                 episode_dir, log) -> None:
+    """``cfg.n`` scenes of ``difficulty`` in ``cfg.workers`` processes (:func:`_run_shard`), merged
+    into ``result`` in scene order: a run's records do not depend on which worker finished first."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     t_start = time.perf_counter()
-    B = min(cfg.num_envs, cfg.n)
+    n_w = min(cfg.workers, cfg.n)
+    # spawn: a fresh interpreter per worker (forking a process that holds torch's and MuJoCo's
+    # threads is unsafe).
+    with ProcessPoolExecutor(max_workers=n_w, mp_context=multiprocessing.get_context("spawn")) as pool:
+        parts = [pool.submit(_run_shard, cfg, difficulty, dict(orms), (w, n_w), episode_dir) for w in range(n_w)]
+        parts = [p.result() for p in parts]
+    by_scene = lambda r: r["scene"]  # noqa: E731
+    for part in parts:
+        _merge(result, part)
+    for k in result.estimators:
+        result.records[k].sort(key=by_scene)
+        for part_name in ("obstacles", "scenes"):
+            result.detection[k][part_name].sort(key=by_scene)
+    result.scenes.sort(key=by_scene)
+    result.episodes.sort()
+    wall = time.perf_counter() - t_start
+    nav_steps = sum(p.timing[difficulty]["nav_steps"] for p in parts)
+    envs = sum(p.timing[difficulty]["num_envs"] for p in parts)
+    result.timing[difficulty] = {**parts[0].timing[difficulty], "wall_s": wall, "scenes": int(cfg.n),
+                                 "s_per_scene": wall / cfg.n, "num_envs": envs, "workers": n_w, "nav_steps": nav_steps,
+                                 "ms_per_env_step": 1e3 * wall * n_w / max(1, nav_steps * envs)}
+    if log is not None:
+        log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, {n_w} workers x "
+            f"B={envs // n_w})")
+
+
+def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor], result: BenchmarkResult,
+                    episode_dir, log, shard: tuple[int, int] = (0, 1)) -> None:
+    """Runs the scenes of ``difficulty`` (those of ``shard`` = (w, W): w, w + W, ...) through
+    :func:`~probe.eval.rollout.run_rollouts`, scoring each finished episode
+    (:func:`~probe.eval.scoring.score_episode`) into ``result``."""
+    t_start = time.perf_counter()
+    n_w = shard[1]
+    B = min(max(1, cfg.num_envs // n_w), _shard_size(cfg.n, shard))
     hierarchy = benchmark_hierarchy(cfg, difficulty, B)
     probe_env = hierarchy.probe_env
     task, S = probe_env.task, probe_env.n_slots
@@ -571,7 +636,7 @@ def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor]
             log(f"{difficulty}: {done}/{cfg.n} scenes, {time.perf_counter() - t_start:.0f} s")
 
     try:
-        stats = run_rollouts(hierarchy, _BenchmarkScenes(cfg, difficulty, task, M), time_limit=cfg.time_limit,
+        stats = run_rollouts(hierarchy, _BenchmarkScenes(cfg, difficulty, task, M, shard), time_limit=cfg.time_limit,
                              estimators=streamed, on_episode=on_episode, progress=progress)
         for job in pending:
             job.result()  # re-raises a failed episode's error here

@@ -16,6 +16,9 @@ difficulties: [easy, medium, hard]
 n: 1000
 num_envs: 64
 nthread: 2
+# Two worker processes per difficulty (scenes 0, 2, 4, ... and 1, 3, 5, ...), 32 envs and one
+# physics thread each: the cores stay busy with physics and networks alike.
+workers: 2
 time_limit: 60.0
 domain_randomization: true
 # false: each ORM run once over each finished episode (Reconstructor.episode, in a worker thread while

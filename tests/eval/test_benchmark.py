@@ -2,6 +2,7 @@
 eval_benchmark and ablation recipes (scripted controller, untrained tiny ORMs, no training)."""
 import dataclasses
 import json
+from pathlib import Path
 import math
 
 import numpy as np
@@ -197,6 +198,29 @@ def test_evaluate_with_refills_and_write_result(tmp_path):
     assert set(rec.predictions) == {"orm", "baseline"}
     assert rec.predictions["orm"]["boxes"].shape == (rec.n_frames, 3, 5)
     assert np.isfinite(rec.predictions["orm"]["boxes"]).all()
+
+
+def test_workers_split_the_scenes_and_merge_them_in_scene_order(tmp_path):
+    from probe.eval.benchmark import _BenchmarkScenes
+
+    # Worker 1 of 3 runs scenes 1, 4, 7 of n = 8.
+    shard = _BenchmarkScenes(BenchmarkConfig(n=8), "easy", _SpecTask(), 1, shard=(1, 3))
+    assert [shard().tag for _ in range(3)] + [shard()] == [1, 4, 7, None]
+    orm = _tiny_orm(tmp_path / "orm.pt")
+    cfg = BenchmarkConfig(controller="scripted", orm_checkpoint=orm, difficulties=["easy"], n=5, num_envs=4,
+                          workers=2, time_limit=1.0, keep_episodes=5, seed=11)
+    res = evaluate(cfg, episode_dir=tmp_path / "episodes", log=None)
+    assert [s["scene"] for s in res.scenes] == [0, 1, 2, 3, 4]
+    assert res.timing["easy"]["workers"] == 2 and res.timing["easy"]["num_envs"] == 4
+    for name in res.estimators:
+        scenes = [r["scene"] for r in res.records[name]]
+        assert scenes == sorted(scenes)
+    assert [Path(p).name for p in res.episodes] == [f"easy_{i:04d}.npz" for i in range(5)]
+
+
+class _SpecTask:
+    def sample_episode(self, random_state):
+        return None
 
 
 class _EndsEnvZeroEarly:
