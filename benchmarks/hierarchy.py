@@ -4,8 +4,11 @@
 
 1. Builds the navigation hierarchy on Hard scenes with :func:`probe.policies.hierarchy.build_hierarchy`:
    ``NavigationEnv`` (2 steps of the 50 Hz ``ProbeEnv`` with π_loc per 25 Hz step) under π_nav, deterministic.
-2. Runs it for ``--nav-steps`` steps at B = 1 (recording the joint targets sent to scene 0)
-   and at B = ``--batch`` (2 C threads for the physics, 1 torch thread for both networks).
+2. Runs it for ``--nav-steps`` steps at B = 1 (recording the joint targets sent to scene 0),
+   at B = ``--batch`` in one process (2 C threads for the physics, 1 torch thread for both
+   networks), and at B = ``--batch`` as ``--workers`` processes of B / workers scenes with one
+   physics thread each, started together (what ``eval_benchmark`` runs with ``workers: 2``): the
+   rate is all workers' env steps over the time from the first one's start to the last one's end.
 3. Raw MuJoCo: one MjData of scene 0, replaying the recorded targets with
    ``mj_step(nstep=substeps)`` per control step, one core.
 Each hierarchy rate is given as nav steps/s and as a ratio of its 50 Hz control steps/s to
@@ -51,6 +54,32 @@ def hierarchy_rate(batch, nav_path, steps, nthread):
     return batch * steps / (time.perf_counter() - t)
 
 
+def _worker(batch, nav_path, steps, barrier, out):
+    torch.set_num_threads(1)
+    h = hierarchy(batch, nav_path, 1)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        h.env.rollout(2, h.navigator, break_when_any_done=False)
+        barrier.wait()
+        t0 = time.perf_counter()  # CLOCK_MONOTONIC: comparable across processes
+        h.env.rollout(steps, h.navigator, break_when_any_done=False)
+        out.put((batch * steps, t0, time.perf_counter()))
+
+
+def processes_rate(batch, nav_path, steps, workers):
+    """Nav steps/s of ``workers`` processes of ``batch / workers`` scenes each, run together."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    barrier, out = ctx.Barrier(workers), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(batch // workers, nav_path, steps, barrier, out)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    results = [out.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return sum(r[0] for r in results) / (max(r[2] for r in results) - min(r[1] for r in results))
+
+
 def record(nav_path, steps):
     """Scene 0's start state and the joint targets (control steps, 12) the hierarchy sends it."""
     h = hierarchy(1, nav_path, 1)
@@ -88,6 +117,7 @@ def main():
     parser.add_argument("--nav-steps", type=int, default=150, help="25 Hz steps per measurement")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--nav", default=NAV, help="π_nav checkpoint")
+    parser.add_argument("--workers", type=int, default=2, help="processes of the multi-process row")
     args = parser.parse_args()
     torch.set_num_threads(1)
     for path in (LOC, args.nav):
@@ -98,22 +128,28 @@ def main():
     for _ in range(args.rounds):
         raw = raw_rate(model, data0, ctrl, substeps)
         rounds.append((raw, hierarchy_rate(1, args.nav, args.nav_steps, 1),
-                       hierarchy_rate(args.batch, args.nav, args.nav_steps, 2)))
-    raw, one, batched = (float(np.median([r[i] for r in rounds])) for i in range(3))
+                       hierarchy_rate(args.batch, args.nav, args.nav_steps, 2),
+                       processes_rate(args.batch, args.nav, args.nav_steps, args.workers)))
+    raw, one, threads, procs = (float(np.median([r[i] for r in rounds])) for i in range(4))
     # A nav step is 2 control steps; the ceiling is 2 cores of raw physics.
-    r1 = float(np.median([2 * r[1] / (2 * r[0]) for r in rounds]))
-    rb = float(np.median([2 * r[2] / (2 * r[0]) for r in rounds]))
+    r1, rt, rp = (float(np.median([2 * r[i] / (2 * r[0]) for r in rounds])) for i in (1, 2, 3))
     trained = args.nav
     print(f"Hard scenes, {args.nav_steps} nav steps of 40 ms (2 control steps of {substeps} substeps); "
           f"pi_nav {trained}; medians over {args.rounds} interleaved rounds")
     print(f"{'what':<36}{'nav steps/s':>12}{'control steps/s':>17}{'ratio to 2x raw':>17}")
     print(f"{'raw MuJoCo, 1 core':<36}{raw / 2:>12.0f}{raw:>17.0f}{0.5:>17.3f}")
     print(f"{'hierarchy B=1':<36}{one:>12.0f}{2 * one:>17.0f}{r1:>17.3f}")
-    print(f"{f'hierarchy B={args.batch}, 2 threads':<36}{batched:>12.0f}{2 * batched:>17.0f}{rb:>17.3f}")
+    print(f"{f'hierarchy B={args.batch}, 1 process, 2 threads':<36}{threads:>12.0f}{2 * threads:>17.0f}{rt:>17.3f}")
+    label = f"hierarchy B={args.batch}, {args.workers} processes"
+    print(f"{label:<36}{procs:>12.0f}{2 * procs:>17.0f}{rp:>17.3f}")
+    # ratio_batched: the faster of the two ways to run B scenes on the cores (the processes, on
+    # these machines), as eval_benchmark_cpu runs them.
+    best = max(rt, rp)
     print(json.dumps({"raw_control_steps_per_s": round(raw, 1), "nav_steps_per_s_b1": round(one, 1),
-                      "nav_steps_per_s_batched": round(batched, 1), "batch": args.batch, "rounds": args.rounds,
-                      "ratio_b1": round(r1, 3), "ratio_batched": round(rb, 3), "pi_nav": trained,
-                      "cpu": cpu_model(), "load_avg_1m": round(os.getloadavg()[0], 2)}))
+                      "nav_steps_per_s_threads": round(threads, 1), "nav_steps_per_s_processes": round(procs, 1),
+                      "batch": args.batch, "workers": args.workers, "rounds": args.rounds, "ratio_b1": round(r1, 3),
+                      "ratio_threads": round(rt, 3), "ratio_processes": round(rp, 3), "ratio_batched": round(best, 3),
+                      "pi_nav": trained, "cpu": cpu_model(), "load_avg_1m": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":
