@@ -524,7 +524,7 @@ def _shard_size(n: int, shard: tuple[int, int]) -> int:
 
 
 def _run_shard(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str], shard: tuple[int, int],
-               episode_dir) -> BenchmarkResult:
+               episode_dir, log) -> BenchmarkResult:
     """One worker process of :func:`_run_sharded`: its scenes on its share of the envs."""
     import torch
 
@@ -532,7 +532,7 @@ def _run_shard(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str], s
     loaded = load_reconstructors(cfg, orms)
     part = BenchmarkResult.empty(list(loaded) + (["baseline"] if cfg.baseline else []))
     # One physics thread per worker: the workers are the parallelism.
-    _run_difficulty(dataclasses.replace(cfg, nthread=1), difficulty, loaded, part, episode_dir, None, shard=shard)
+    _run_difficulty(dataclasses.replace(cfg, nthread=1), difficulty, loaded, part, episode_dir, log, shard=shard)
     return part
 
 
@@ -548,7 +548,9 @@ def _run_sharded(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str],
     # spawn: a fresh interpreter per worker (forking a process that holds torch's and MuJoCo's
     # threads is unsafe).
     with ProcessPoolExecutor(max_workers=n_w, mp_context=multiprocessing.get_context("spawn")) as pool:
-        parts = [pool.submit(_run_shard, cfg, difficulty, dict(orms), (w, n_w), episode_dir) for w in range(n_w)]
+        # Worker 0 reports its progress (print crosses the process boundary; a caller's logger may not).
+        parts = [pool.submit(_run_shard, cfg, difficulty, dict(orms), (w, n_w), episode_dir,
+                             print if log is not None and w == 0 else None) for w in range(n_w)]
         parts = [p.result() for p in parts]
     by_scene = lambda r: r["scene"]  # noqa: E731
     for part in parts:
@@ -633,7 +635,8 @@ def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor]
     def progress(done: int) -> None:
         if log is not None and time.perf_counter() - last_log[0] > 30:
             last_log[0] = time.perf_counter()
-            log(f"{difficulty}: {done}/{cfg.n} scenes, {time.perf_counter() - t_start:.0f} s")
+            who = f" (worker {shard[0]} of {n_w})" if n_w > 1 else ""
+            log(f"{difficulty}: {done}/{_shard_size(cfg.n, shard)} scenes{who}, {time.perf_counter() - t_start:.0f} s")
 
     try:
         stats = run_rollouts(hierarchy, _BenchmarkScenes(cfg, difficulty, task, M, shard), time_limit=cfg.time_limit,
@@ -649,7 +652,7 @@ def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor]
                                  "num_envs": B, "nav_steps": stats.nav_steps,
                                  "ms_per_env_step": 1e3 * wall / max(1, stats.nav_steps * B),
                                  "orm_precision": precision}
-    if log is not None:
+    if log is not None and n_w == 1:
         log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, B={B})")
 
 
