@@ -1,6 +1,6 @@
 """Dataset layer throughput: collection rate (worker processes and Ray), disk use, sampling rate.
 
-    python benchmarks/dataset.py [--trajectories 64] [--workers 2] [--num-envs 32] [--time-limit 60]
+    python benchmarks/dataset.py [--trajectories 256] [--workers 2] [--num-envs 128] [--time-limit 60]
 
 1. Collects the same ``--trajectories`` episodes (same seed, so the same scenes and policies) with
    the three shipped π_nav policies over π_loc (``--policies shipped``, the default when they are
@@ -131,9 +131,9 @@ def sampling(root: Path, batch: int, window: int, seconds: float = 3.0) -> dict:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--trajectories", type=int, default=64)
+    p.add_argument("--trajectories", type=int, default=256)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--num-envs", type=int, default=32, help="scenes per worker (collect_cpu's 32)")
+    p.add_argument("--num-envs", type=int, default=128, help="scenes per worker (collect_cpu's 128)")
     p.add_argument("--raw-episodes", type=int, default=16, help="stored trajectories replayed by raw MuJoCo")
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--batch", type=int, default=32)

@@ -13,8 +13,11 @@ when the run died are simply run again (same index, same scene seed). Nothing pa
 visible because shards appear by rename. Every random draw of episode ``e`` (scene, physics,
 pushes, the scripted controller's choices) is keyed by its scene seed, and worker ``w`` stores
 the first ``n // W + (w < n % W)`` episodes of its progression that did not blow up, so a
-resumed run stores the same trajectories as an uninterrupted one, whatever ``env.num_envs`` it
-resumes with. A run into an existing directory must have the same ``config_hash`` (the
+resumed run stores the same episodes (scenes, policies, randomness) as an uninterrupted one,
+whatever ``env.num_envs`` it resumes with. Bit for bit only with the same batch: a trained
+policy's matrix products round by the shape of the batch its scenes step in, which is set by
+``env.num_envs`` (and by a worker's remaining quota, when that is smaller), and 60 s of contact
+grow the rounding into another trajectory of the same scene. A run into an existing directory must have the same ``config_hash`` (the
 data-defining config: seed, env physics, policies with the SHA-256 of their checkpoint files,
 difficulty weights, record_every, workers — not n_trajectories, env.num_envs, env.nthread or
 shard size). Hashing the checkpoints' bytes, not only their paths, is what stops a resumed run

@@ -1,12 +1,14 @@
 # probe run collect --config collect_cpu
 # The CPU-sized ORM dataset from the three shipped pi_nav policies (pi_nav over pi_loc, 50 Hz,
-# recorded at 25 Hz): 2 worker processes x 32 scenes, one core each; resumable (the same command
-# continues a killed run). Output in data/collect_cpu (kept out of git).
+# recorded at 25 Hz): 2 worker processes x 128 scenes, one core each; resumable (the same command
+# continues a killed run). Output in data/collect_cpu (kept out of git). 128 scenes a worker: the
+# per-step Python of the controllers is paid once for all of them (benchmarks/dataset.py, steady
+# state: 6.7k trajectories/h at 32, 13.6k at 64, 18.5k at 128).
 output_dir: data/collect_cpu
 seed: 0
 env:
   task: navigation
-  num_envs: 32
+  num_envs: 128
   nthread: 1
   difficulty: [easy, medium, hard]
   time_limit: 60.0
