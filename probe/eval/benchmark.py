@@ -17,11 +17,13 @@ scene generators with a single 32-bit integer — π_loc/π_nav training (``Prob
 ``RandomState(uint32)`` per env, continued across episodes) and the ORM dataset
 (``RandomState(scene_seed)`` per episode, :mod:`probe.data.recording`) — which MT19937 expands by
 ``init_genrand``; the two seeding paths give unrelated generator states, so no benchmark scene
-replays a training scene, whatever seeds those runs used. A scene depends only on ``(seed, d,
-i)``, not on the batch size or on which env runs it. Per-env streams of the benchmark env (the
-base pushes of domain randomisation, ``env.rng``) come from ``derive_seeds(seed, 1,
-STREAM_EVAL_ENV + d)``; they do depend on the batching. π_nav policy of scene ``i``:
-``nav_checkpoints[i % M]`` (round robin).
+replays a training scene, whatever seeds those runs used. A scene and its randomness (the base
+pushes of domain randomisation: ``ProbeEnv.seed_next_episode(b, mix(*scene_key(seed, d, i)))``)
+depend only on ``(seed, d, i)``, not on the batch size or on which env or worker runs it; the
+benchmark env's own seed, ``derive_seeds(seed, 1, STREAM_EVAL_ENV + d)``, drives only the idle
+envs' throwaway episodes. A rollout still depends on its batch through the networks' float
+rounding (``num_envs``, ``workers``). π_nav policy of scene ``i``: ``nav_checkpoints[i % M]``
+(round robin).
 """
 from __future__ import annotations
 
@@ -49,7 +51,7 @@ from probe.eval.rollout import Episode, Scene, run_rollouts
 from probe.eval.scoring import CATEGORY, score_episode
 from probe.eval.tables import TABLE_ROWS, metrics_table, summarise, table_markdown, write_tables
 from probe.orm.reconstructor import DeployOverrides, Reconstructor
-from probe.seeding import derive_seeds
+from probe.seeding import derive_seeds, mix
 
 __all__ = [
     "EVAL_SCENE_TAG",
@@ -514,8 +516,10 @@ class _BenchmarkScenes:
         if i >= self.cfg.n:
             return None
         self.next += self.step
-        spec = self.task.sample_episode(np.random.RandomState(scene_key(self.cfg.seed, self.difficulty, i)))
-        return Scene(spec=spec, tag=i, policy=i % self.m)
+        key = scene_key(self.cfg.seed, self.difficulty, i)
+        spec = self.task.sample_episode(np.random.RandomState(key))
+        # The scene's pushes are keyed by its key too: the same in whichever env and worker it runs.
+        return Scene(spec=spec, tag=i, policy=i % self.m, seed=int(mix(*key)))
 
 
 def _shard_size(n: int, shard: tuple[int, int]) -> int:

@@ -53,11 +53,14 @@ class StreamEstimator(Protocol):
 class Scene:
     """One scene to run: ``spec`` (an episode spec of the task's sampler; None: the env's own next
     episode, drawn from its per-scene stream), ``tag`` (the caller's name for it, handed back with
-    the episode) and ``policy`` (the π_nav of the round robin)."""
+    the episode), ``policy`` (the π_nav of the round robin) and ``seed`` (in [0, 2**32): keys the
+    episode's pushes and commands, :meth:`~probe.envs.ProbeEnv.seed_next_episode`, so that they
+    do not depend on which env runs the scene or after what; None: the env's per-episode stream)."""
 
     spec: Any
     tag: Any = None
     policy: int = 0
+    seed: int | None = None
 
 
 @dataclass
@@ -155,7 +158,9 @@ def run_rollouts(hierarchy, scenes: Callable[[], Scene | None], *, time_limit: f
         policy[b] = 0  # an idle env runs a throwaway episode under the first π_nav
         if scene is not None:
             if scene.spec is not None:
-                probe_env.queue_episode(b, scene.spec)
+                probe_env.queue_episode(b, scene.spec, seed=scene.seed)
+            elif scene.seed is not None:
+                probe_env.seed_next_episode(b, scene.seed)
             policy[b] = scene.policy
 
     for b in range(B):

@@ -218,6 +218,21 @@ def test_workers_split_the_scenes_and_merge_them_in_scene_order(tmp_path):
     assert [Path(p).name for p in res.episodes] == [f"easy_{i:04d}.npz" for i in range(5)]
 
 
+def test_a_scenes_rollout_does_not_depend_on_its_env(tmp_path):
+    from probe.eval.benchmark import EVAL_SCENE_TAG, _BenchmarkScenes
+    from probe.seeding import mix
+
+    scene = _BenchmarkScenes(BenchmarkConfig(n=8, seed=7), "hard", _SpecTask(), 1, shard=(5, 8))()
+    assert scene.seed == int(mix(EVAL_SCENE_TAG, 7, 2, 5))  # hard is difficulty 2
+    # Scripted (no network rounding), pushes on: 3 scenes alone in one env or side by side.
+    base = dict(controller="scripted", orm_checkpoint="", difficulties=["easy"], n=3, time_limit=6.0, seed=2)
+    one = evaluate(BenchmarkConfig(num_envs=1, **base), log=None)
+    three = evaluate(BenchmarkConfig(num_envs=3, **base), log=None)
+    key = lambda r: r["scene"]  # noqa: E731
+    assert sorted(one.scenes, key=key) == sorted(three.scenes, key=key)
+    assert sorted(one.records["baseline"], key=key) == sorted(three.records["baseline"], key=key)
+
+
 class _SpecTask:
     def sample_episode(self, random_state):
         return None
