@@ -17,8 +17,8 @@ resumed run stores the same episodes (scenes, policies, randomness) as an uninte
 whatever ``env.num_envs`` it resumes with. Bit for bit only with the same batch: a trained
 policy's matrix products round by the shape of the batch its scenes step in, which is set by
 ``env.num_envs`` (and by a worker's remaining quota, when that is smaller), and 60 s of contact
-grow the rounding into another trajectory of the same scene. A run into an existing directory must have the same ``config_hash`` (the
-data-defining config: seed, env physics, policies with the SHA-256 of their checkpoint files,
+grow the rounding into another trajectory of the same scene. A run into an existing directory
+must have the same ``config_hash`` (the data-defining config: seed, env physics, policies with the SHA-256 of their checkpoint files,
 difficulty weights, record_every, workers — not n_trajectories, env.num_envs, env.nthread or
 shard size). Hashing the checkpoints' bytes, not only their paths, is what stops a resumed run
 from appending episodes of a retrained policy to a dataset collected with the old one.
@@ -58,7 +58,7 @@ from probe.errors import UserError
 from probe.seeding import derive_seeds, rng_state, seed_everything, set_rng_state
 
 __all__ = ["CurationConfig", "CollectionSpec", "WorkerTask", "checkpoint_digests", "dataset_header", "run_worker", "collect",
-           "curate", "STREAM_WORKERS"]
+           "curate", "die_with_parent", "STREAM_WORKERS"]
 
 STREAM_WORKERS = 22
 # Equal weights over the modes a Hard corridor produces; "other" (label artefacts) is pruned.
@@ -266,7 +266,7 @@ def _run_worker(task, spec, stats, progress, should_stop) -> dict:
 
 
 # ---------------------------------------------------------------------------------- backends
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Linux: SIGKILL this worker when the process that started it dies (even by SIGKILL), so a
     killed run leaves no orphan still writing shards when it is resumed."""
     with contextlib.suppress(Exception):
@@ -283,7 +283,7 @@ def _worker_main() -> int:
     caller's ``__main__`` script. Messages are JSON lines on the original stdout; anything else
     the libraries print goes to stderr.
     """
-    _die_with_parent()
+    die_with_parent()
     parent = os.getppid()
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)

@@ -549,9 +549,12 @@ def _run_sharded(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str],
 
     t_start = time.perf_counter()
     n_w = min(cfg.workers, cfg.n)
+    from probe.data.collect import die_with_parent
+
     # spawn: a fresh interpreter per worker (forking a process that holds torch's and MuJoCo's
-    # threads is unsafe).
-    with ProcessPoolExecutor(max_workers=n_w, mp_context=multiprocessing.get_context("spawn")) as pool:
+    # threads is unsafe); a killed run leaves no worker behind still writing episodes.
+    with ProcessPoolExecutor(max_workers=n_w, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=die_with_parent) as pool:
         # Worker 0 reports its progress (print crosses the process boundary; a caller's logger may not).
         parts = [pool.submit(_run_shard, cfg, difficulty, dict(orms), (w, n_w), episode_dir,
                              print if log is not None and w == 0 else None) for w in range(n_w)]
