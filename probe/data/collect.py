@@ -18,9 +18,9 @@ whatever ``env.num_envs`` it resumes with. Bit for bit only with the same batch:
 policy's matrix products round by the shape of the batch its scenes step in, which is set by
 ``env.num_envs`` (and by a worker's remaining quota, when that is smaller), and 60 s of contact
 grow the rounding into another trajectory of the same scene. A run into an existing directory
-must have the same ``config_hash`` (the data-defining config: seed, env physics, policies with the SHA-256 of their checkpoint files,
-difficulty weights, record_every, workers — not n_trajectories, env.num_envs, env.nthread or
-shard size). Hashing the checkpoints' bytes, not only their paths, is what stops a resumed run
+must have the same ``config_hash`` (the data-defining config: seed, env physics, policies with
+the SHA-256 of their checkpoint files, difficulty weights, record_every, workers — not
+n_trajectories, env.num_envs, env.nthread or shard size). Hashing the checkpoints' bytes, not only their paths, is what stops a resumed run
 from appending episodes of a retrained policy to a dataset collected with the old one.
 """
 from __future__ import annotations
