@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import queue
 import time
 
 import mujoco
@@ -59,7 +60,7 @@ def _worker(batch, nav_path, steps, barrier, out):
     h = hierarchy(batch, nav_path, 1)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         h.env.rollout(2, h.navigator, break_when_any_done=False)
-        barrier.wait()
+        barrier.wait(timeout=600)
         t0 = time.perf_counter()  # CLOCK_MONOTONIC: comparable across processes
         h.env.rollout(steps, h.navigator, break_when_any_done=False)
         out.put((batch * steps, t0, time.perf_counter()))
@@ -74,9 +75,14 @@ def processes_rate(batch, nav_path, steps, workers):
     procs = [ctx.Process(target=_worker, args=(batch // workers, nav_path, steps, barrier, out)) for _ in range(workers)]
     for p in procs:
         p.start()
-    results = [out.get() for _ in procs]
-    for p in procs:
-        p.join()
+    try:
+        results = [out.get(timeout=900) for _ in procs]
+    except queue.Empty:
+        raise SystemExit(f"benchmarks/hierarchy.py: a worker process died (exit codes "
+                         f"{[p.exitcode for p in procs]})") from None
+    finally:
+        for p in procs:
+            p.join(timeout=60)
     return sum(r[0] for r in results) / (max(r[2] for r in results) - min(r[1] for r in results))
 
 
