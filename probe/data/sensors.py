@@ -202,6 +202,8 @@ class SensorRealism(Transform):
         model: the magnitudes; default :class:`SensorModel` ().
         generator: draw from this ``torch.Generator`` (test time, one seeded per scene) instead
             of the global torch RNG (training).
+        prob: the share of trajectories degraded; the others pass unchanged (training on both,
+            so that the model stays as good on clean inputs). Drawn last, per trajectory.
         keys: the channel keys (joint_pos, joint_vel, joint_torque, pose), in that order.
 
     >>> from tensordict import TensorDict
@@ -213,10 +215,14 @@ class SensorRealism(Transform):
     """
 
     def __init__(self, model: SensorModel | None = None, *, generator: torch.Generator | None = None,
-                 keys: Sequence[NestedKey] = ("joint_pos", "joint_vel", "joint_torque", "pose")) -> None:
+                 keys: Sequence[NestedKey] = ("joint_pos", "joint_vel", "joint_torque", "pose"),
+                 prob: float = 1.0) -> None:
         super().__init__(in_keys=[], out_keys=[])
         self.model = model if model is not None else SensorModel()
         self.generator = generator
+        if not 0.0 <= prob <= 1.0:
+            raise ValueError(f"SensorRealism: prob must be in [0, 1], got {prob!r}")
+        self.prob = float(prob)
         if len(keys) != 4:
             raise ValueError(f"SensorRealism: keys must name joint_pos, joint_vel, joint_torque, pose; got {list(keys)}")
         self.keys = list(keys)
@@ -246,10 +252,12 @@ class SensorRealism(Transform):
         Draws, in this order: jitter (B, T), joint_pos noise, joint_vel noise, torque gain (B, 12),
         torque offset (B, 12), torque noise, odometry scale (B,), xy walk (B, T, 2), yaw walk
         (B, T), pose noise (B, T, 3) — each drawn whether or not its magnitude is 0, so one
-        component's magnitude never changes another's draws."""
+        component's magnitude never changes another's draws — and last, with ``prob`` < 1, which
+        trajectories are degraded (B,)."""
         m, gen = self.model, self.generator
         B, T = q.shape[:2]
-        q, qd, tau, pose = (c.clone() for c in (q, qd, tau, pose))
+        clean = (q, qd, tau, pose)
+        q, qd, tau, pose = (c.clone() for c in clean)
         ref = pose
         # --- timing: the sample instants, in steps.
         jitter = _normal((B, T), gen, ref)
@@ -275,7 +283,11 @@ class SensorRealism(Transform):
         # --- the logger: resampled to the grid with the sample times, then late.
         if tau_s is not None:
             q, qd, tau, pose = (resample_to_grid(c, tau_s) for c in (q, qd, tau, pose))
-        return tuple(delay(c, m.latency_steps) for c in (q, qd, tau, pose))
+        out = tuple(delay(c, m.latency_steps) for c in (q, qd, tau, pose))
+        if self.prob < 1.0:
+            degraded = (_uniform((B,), gen, ref) < self.prob).view(B, 1, 1)
+            out = tuple(torch.where(degraded, o, c) for o, c in zip(out, clean))
+        return out
 
     def _odometry(self, pose: torch.Tensor, gen) -> torch.Tensor:
         """Pose (B, T, 3) in the start frame → odometry: scale error, distance-driven xy walk,

@@ -87,6 +87,9 @@ class Config:
     # latency, timestamp jitter; null: off). `sensor_realism={}` takes the Go1 magnitudes of
     # probe.data.sensors.SensorModel; `sensor_realism.torque_noise=0.2` changes one. Validation stays clean.
     sensor_realism: SensorModel | None = None
+    # The share of training trajectories degraded by sensor_realism (the others stay clean, so that
+    # the model keeps its clean Table I while it learns the degraded inputs).
+    sensor_realism_prob: float = constrained(1.0, ge=0.0, le=1.0)
     # Stop after the first epoch that ends past this wall time (0: run all epochs). Resumed runs
     # count the wall time already spent.
     max_wall_minutes: float = constrained(0.0, ge=0.0)
@@ -229,7 +232,7 @@ def train_transform(cfg: Config) -> Compose | None:
     sensor degradation (``sensor_realism``, on the reflected and shifted inputs)."""
     parts = ([MirrorCorridor(cfg.mirror_prob)] if cfg.mirror_prob > 0 else []) + (
         [ShiftCorridor(cfg.shift_x)] if cfg.shift_x > 0 else [])
-    parts += [SensorRealism(cfg.sensor_realism)] if cfg.sensor_realism is not None else []
+    parts += [SensorRealism(cfg.sensor_realism, prob=cfg.sensor_realism_prob)] if cfg.sensor_realism is not None else []
     return Compose(*parts) if parts else None
 
 
@@ -291,6 +294,13 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
             raise CheckpointError(f"{ckpt}: config 'orm': {err}") from None
         if saved_orm != cfg.orm:
             raise CheckpointError(f"{ckpt}: config 'orm' is {saved_orm.to_dict()!r} in the checkpoint, {arch['orm']!r} expected")
+        # The sampler's state indexes this dataset: resuming on other data (a regeneration that
+        # came out different, another collection) would train on what the run never meant to.
+        saved_data, data_hash = ck["meta"].get("dataset_manifest_sha256"), _manifest_hash(dirs)
+        if saved_data is not None and saved_data != data_hash:
+            raise CheckpointError(f"{ckpt}: trained on the dataset with manifest hash {saved_data}, but "
+                                  f"dataset_dir {cfg.dataset_dir!r} hashes {data_hash}; regenerate it with the "
+                                  "collect config and seed the run names, or start a new output_dir")
         orm.load_state_dict(ck["state"]["orm"])
         optim.load_state_dict(ck["state"]["optim"])
         sched.load_state_dict(ck["state"]["sched"])

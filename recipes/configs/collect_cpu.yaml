@@ -29,7 +29,7 @@ policies:
     checkpoint: probe/checkpoints/navigation/nav3.pt
     weight: 1.0
     params: {}
-n_trajectories: 10000
+n_trajectories: 30000  # ~1.7 h on 2 cores at 18.5k/h; train_orm_cpu trains on its curated set
 record_every: 2
 shard_size: 16
 workers: 2

@@ -186,3 +186,21 @@ def test_training_option_degrades_the_sampled_inputs_only(tmp_path):
         assert torch.isfinite(real[key]).all()
     assert torch.equal(real["obstacles", "pose"], plain["obstacles", "pose"])  # labels stay clean
     assert torch.equal(real["mask"], plain["mask"])
+
+
+def test_prob_degrades_that_share_of_trajectories_and_leaves_the_rest_clean():
+    B, T = 64, 6
+    gen_td = torch.Generator().manual_seed(0)
+    td = TensorDict({k: torch.randn(B, T, d, generator=gen_td) for k, d in
+                     (("joint_pos", 12), ("joint_vel", 12), ("joint_torque", 12), ("pose", 3))}, [B, T])
+    out = SensorRealism(prob=0.25, generator=torch.Generator().manual_seed(3))(td.clone())
+    changed = ~(out["joint_torque"] == td["joint_torque"]).all(-1).all(-1)  # (B,)
+    for key in ("joint_pos", "joint_vel", "pose"):  # a trajectory is degraded in every channel or in none
+        assert torch.equal(~(out[key] == td[key]).all(-1).all(-1), changed)
+    assert 0 < int(changed.sum()) < B // 2  # 25 % of 64, binomial: 16 ± 3.5
+    # The same generator seed with prob=1 degrades those trajectories identically: prob is drawn last.
+    full = SensorRealism(generator=torch.Generator().manual_seed(3))(td.clone())
+    assert torch.equal(out["joint_torque"][changed], full["joint_torque"][changed])
+    assert torch.equal(SensorRealism(prob=0.0)(td.clone())["pose"], td["pose"])
+    with pytest.raises(ValueError, match="prob"):
+        SensorRealism(prob=1.5)

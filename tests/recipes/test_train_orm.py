@@ -321,3 +321,21 @@ def test_checkpoint_every_steps_must_not_be_negative(tmp_path):
                  checkpoint_every_steps=-1, torch_threads=1)
     with pytest.raises(ValueError, match="checkpoint_every_steps"):
         main(cfg)
+
+
+def test_resume_on_a_different_dataset_is_refused(tmp_path):
+    import shutil
+    from probe.checkpoint import CheckpointError
+
+    data = tmp_path / "data"
+    shutil.copytree(FIXTURE, data)
+    out = str(tmp_path / "orm")
+    cfg = Config(output_dir=out, dataset_dir=str(data), selection="all", val_fraction=0.3, orm=TINY, epochs=1,
+                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1)
+    main(cfg)
+    manifest = json.load(open(data / "manifest.json"))
+    manifest["totals"]["frames"] += 1  # a regeneration that came out different
+    json.dump(manifest, open(data / "manifest.json", "w"))
+    cfg.resume, cfg.epochs = True, 2
+    with pytest.raises(CheckpointError, match="manifest hash"):
+        main(cfg)
