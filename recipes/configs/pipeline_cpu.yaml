@@ -3,14 +3,10 @@
 # shipped by eval_locomotion), the three π_nav over it (evaluated and shipped by eval_navigation), the
 # dataset from them, the ORM (shipped by train_orm), Table I and the demo's figures. Each stage is one
 # shipped _cpu config; the overrides below only wire each stage's inputs to the outputs before it.
-# Budgets are the configs': π_loc ≤ 85 min, each π_nav 90 min, the dataset 10k trajectories (~1.5 h
-# at 6.8k/h), the ORM ≤ 110 min, Table I online about an hour; rerun the same command after a kill.
+# Budgets are the configs': π_loc ≤ 85 min, each π_nav 90 min, the dataset 30 K trajectories (~1.7 h
+# at 18.5k/h), the ORM ≤ 260 min, Table I about 20 min; rerun the same command after a kill.
 # It ships into probe/checkpoints (pass checkpoint_dir=outputs/pipeline_cpu/checkpoints to leave the
 # package's checkpoints alone).
-# The shipped ORM and nav2/nav3 came from multi-stage lineages (train_orm_cpu, then _stage2 ... _stage11
-# by init_from on collections of seeds 0-7; train_navigation_cpu_{2,3}, then their _stage2): this
-# pipeline, one config per stage, is what replaces them, so until those single configs are retuned its
-# ORM and π_nav are not the shipped ones.
 output_dir: outputs/pipeline_cpu
 seed: 0
 checkpoint_dir: probe/checkpoints

@@ -1,6 +1,6 @@
-# probe run train_navigation --config train_navigation_cpu_3         # stage 1: 2.4 M frames, all difficulties alike
-# probe run train_navigation --config train_navigation_cpu_3_stage2  # stage 2: resumes it, Hard twice as often
-# π_nav policy 3 of 3 (paper §IV-B: different seeds and reward combinations).
+# probe run train_navigation --config train_navigation_cpu_3   # one stage: 90 min, as nav1
+# π_nav policy 3 of 3 (paper §IV-B: different seeds and reward combinations): stronger distance and
+# side-limit penalties and a heading term.
 output_dir: outputs/train_navigation_cpu_3
 seed: 3
 policy_id: nav3
@@ -8,14 +8,15 @@ loc_checkpoint: probe/checkpoints/locomotion/pi_loc.pt
 env:
   task: navigation
   num_envs: 64
-  nthread: 1  # the three policies can train side by side, one core each
-  difficulty: [easy, medium, hard]
+  nthread: 1  # two policies train side by side, one core each
+  # nav1's schedule: Medium twice and Hard three times as often as Easy (train_navigation_cpu_1).
+  difficulty: [easy, medium, medium, hard, hard, hard]
   time_limit: 60.0
   reward_scales: {goal: 10.0, timeout: -1.0, distance: -0.06, time: -0.01, side_limits: -0.1, heading: -0.05}
 ppo:
   steps_per_env: 32
-  total_frames: 2400000  # stage 1; stage 2 (train_navigation_cpu_3_stage2) resumes to 90 min
-  max_wall_minutes: 85.0
+  total_frames: 20000000  # not reached: the wall-time budget ends the run
+  max_wall_minutes: 90.0  # the issue's budget per policy
   entropy_coeff: 0.01
   gamma: 0.995  # 25 Hz: a horizon of ~8 s, so the goal bonus reaches back across the corridor
   update_threads: 1

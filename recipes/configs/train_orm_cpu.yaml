@@ -1,10 +1,11 @@
 # probe run train_orm --config train_orm_cpu
-# A 128-d, 2-layer ORM on the CPU dataset (probe run collect --config collect_cpu), bf16 autocast:
-# benchmarks/orm.py measures bf16 against float32 (this CPU has AMX; without it bf16 may be slower).
-# Whole episodes (up to 60 s = 1500 steps at 25 Hz), so the model sees every position the streaming
-# ORM meets online. Episodes last 9-60 s, so batches of similar length (length_grouping) and both
-# cores: measured on the CPU dataset, 7.6k valid tokens/s ungrouped on one thread, 16.3k grouped on
-# one, 25.5k grouped on two (B=8, 24 steps each).
+# The CPU ORM from scratch in one run, on the dataset of `probe run collect --config collect_cpu`
+# (30 K trajectories, seed 0, curated). What the findings say works (docs/findings.md): 4 blocks,
+# the x error weighted up and the rotated-IoU term, reflection and shift about the corridor, batches
+# grouped by length, a cosine schedule, and the deployed settings (mirror averaging, 0.5 s filter)
+# in validation. Half the training trajectories degraded as a Go1 records them, so that the model
+# serves real logs without losing its clean Table I. float32: resumable on any CPU (bfloat16 autocast
+# is ~10x slower where it is emulated). Resumable: the same command continues a killed run.
 output_dir: outputs/train_orm_cpu
 seed: 0
 dataset_dir: data/collect_cpu
@@ -12,25 +13,38 @@ selection: curated
 orm:
   input_set: D
   d_model: 128
-  n_layers: 2
+  n_layers: 4
   n_heads: 2
   d_ff: 512
   decoder_hidden: 128
   n_slots: 3
   context: 1500
-  autocast_dtype: bfloat16
+  autocast_dtype: null
+loss:
+  # The contact head detects the obstacles (probe.eval.detection). The authors' 1/3 was set against
+  # pose weights summing to 35; here x is weighted 80 and the IoU term adds 32, so their share of
+  # the gradient is ~4x the authors' and the contact term is raised to 2 to restore (and exceed) it.
+  alpha_contact: 2.0
+  alpha_pose: [80.0, 10.0, 20.0]
+  alpha_iou: 32.0
 # The first obstacle touched is movable in ~85 % of curated trajectories (a static box comes first
 # only in direct_static ones), so slot 0 learns "movable" from its index: oversample them so that
 # ~35 % of slot-0 obstacles are static. Curation cannot add these: it keeps every one already.
 mode_oversampling:
   direct_static: 3.0
 length_grouping: 16
-# Half the training trajectories reflected about the corridor's centre line (probe.data.MirrorCorridor).
 mirror_prob: 0.5
-epochs: 60
+shift_x: 0.3
+sensor_realism: {}
+sensor_realism_prob: 0.5
+epochs: 8
 batch_size: 8
 max_len: 1500
 lr: 0.0003
-max_wall_minutes: 110.0  # the issue allows 2 h; stops after the first epoch past this
+lr_schedule: cosine
+lr_min: 0.00001
+lr_warmup_steps: 200
+max_wall_minutes: 260.0  # with the collection (~1.7 h) within the 6 h of the 2 cores
 torch_threads: 2
-resume: false
+resume: true
+checkpoint_every_steps: 200
