@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from probe.eval.detection import summarise_detection
 from probe.eval.scoring import score_episode
 from probe.eval.tables import CATEGORIES, TABLE_ROWS
 from probe.orm.reconstructor import DeploySettings, Reconstructor
@@ -26,13 +27,16 @@ def validate(orm, loss_fn, batches, max_len: int, deploy: DeploySettings = Deplo
     ``iou_final_mirrored``: mirror-averaged; ``iou_final_smoothed``: the estimator as deployed
     (``deploy``: what ``ship_dir`` stores with the model), and ``iou_smoothed_<row>`` the same per
     Table I row (``easy_movable`` … ``hard_static_2``, NaN for a row without obstacles), for
-    choosing on validation by row.
+    choosing on validation by row. The deployed estimator as a detector
+    (:mod:`probe.eval.detection`, at ``deploy.contact_threshold``): ``recall_<row>`` and
+    ``recall_min`` over the rows, ``false_per_scene_<category>`` and ``false_per_scene_max``.
     """
     orm.eval()
     loss = LossAverage(loss_fn)
     looks = {"raw": Reconstructor(orm), "mirrored": Reconstructor(orm, DeploySettings(mirror_average=True)),
              "deployed": Reconstructor(orm, deploy)}
     records = {k: [] for k in looks}
+    detected, scenes = [], []
     for batch in batches:
         batch = crop(batch, max_len)
         loss.add(batch)
@@ -47,9 +51,15 @@ def validate(orm, loss_fn, batches, max_len: int, deploy: DeploySettings = Deplo
             if not 1 <= n_boxes <= len(CATEGORIES):
                 continue
             preds = {k: (a.boxes[b, :T].numpy(), a.static_logit[b, :T].numpy()) for k, a in answers.items()}
-            recs, _ = score_episode(CATEGORIES[n_boxes - 1], window[b, :T], truth[b, :T], present[b], static[b], preds)
+            d = answers["deployed"]
+            preds["deployed"] += (d.contact_logit[b, :T].numpy(),)
+            recs, info = score_episode(CATEGORIES[n_boxes - 1], window[b, :T], truth[b, :T], present[b], static[b],
+                                       preds, thresholds={"deployed": deploy.contact_threshold})
             for k in looks:
                 records[k].extend(recs[k])
+            obs, scene = info["detection"]["deployed"]
+            detected.extend(obs)
+            scenes.append(scene)
     orm.train()
     res = loss.result()
 
@@ -64,4 +74,11 @@ def validate(orm, loss_fn, batches, max_len: int, deploy: DeploySettings = Deplo
         for category, kind in TABLE_ROWS:
             key = f"iou_smoothed_{category}_{kind}".lower().replace(" ", "_")
             res[key] = mean("deployed", "iou", (category, kind))
+        rows = summarise_detection(detected, scenes)
+        recall = {f"recall_{r['category']}_{r['type']}".lower().replace(" ", "_"): r["recall"]
+                  for r in rows if r["recall"] is not None}
+        false = {f"false_per_scene_{r['category']}".lower(): r["false_per_scene"]
+                 for r in rows if r["false_per_scene"] is not None}
+        res.update(recall, **false, recall_min=min(recall.values(), default=float("nan")),
+                   false_per_scene_max=max(false.values(), default=float("nan")))
     return res

@@ -339,3 +339,22 @@ def test_resume_on_a_different_dataset_is_refused(tmp_path):
     cfg.resume, cfg.epochs = True, 2
     with pytest.raises(CheckpointError, match="manifest hash"):
         main(cfg)
+
+
+def test_validation_scores_the_deployed_estimator_as_a_detector():
+    ds = TrajectoryDataset(FIXTURE)
+    batches = list(ds.batches(3))
+    for b in batches:  # the first box present in each scene gets a contact window from step 5
+        first = b["obstacles", "present"][:, 0].int().argmax(-1)
+        b["obstacles", "contact"][torch.arange(b.shape[0]), 5:20, first] = 1
+    loss_fn, stub = ORMLoss(ORM(TINY)), _BoxStub(None)
+    # The stub's contact logits are 0: P = 0.5, on at threshold 0.5 in every slot at every step. So the one
+    # obstacle of a scene is detected at its first contact (latency 0), slot 0 was on before it (1 false
+    # detection) and slots 1 and 2 have no obstacle and are on (2 more): 3 per scene.
+    on = validate(stub, loss_fn, batches, 10_000, deploy=SMOOTHED)
+    assert on["recall_min"] == 1.0 and on["false_per_scene_max"] == 3.0
+    rows = [k for k in on if k.startswith("recall_") and k != "recall_min"]
+    assert rows and all(on[k] == 1.0 for k in rows)
+    # At 0.6 no slot is ever on: nothing detected, nothing claimed.
+    off = validate(stub, loss_fn, batches, 10_000, deploy=dataclasses.replace(SMOOTHED, contact_threshold=0.6))
+    assert off["recall_min"] == 0.0 and off["false_per_scene_max"] == 0.0
