@@ -10,6 +10,9 @@ validation loss (the authors' ×0.5 / 5). Each epoch ends with an atomic checkpo
 ``resume=true`` continues from it) and the model alone in ``orm.pt``;
 validation metrics (loss terms, rotated IoU and errors at t_final) go to the logger and
 ``metrics.json``. With ``ship_dir`` set the final model and a manifest are written there.
+``device: cuda`` trains on the GPU (model, loss, optimiser state and each sampled batch there;
+sampling and augmentation stay on the CPU); checkpoints hold CPU tensors either way
+(:mod:`probe.devices`), so a run resumes on either device.
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ from probe.checkpoint import CheckpointError, atomic_write_json, file_sha256, gi
 from probe.data import MirrorCorridor, ShiftCorridor, TrajectoryDataset, read_manifest
 from probe.data.curation import CONTACT_MODES
 from probe.data.sensors import SensorModel, SensorRealism
+from probe.devices import DEVICES, cuda_rng_state, resolve_device, set_cuda_rng_state, to_cpu
 from probe.orm import ORM, ORMConfig, ORMLoss, load_orm_checkpoint, save_orm_checkpoint
 from probe.orm.reconstructor import RATE_HZ, DeploySettings
 from probe.orm.streaming import native_bf16_ok
@@ -52,6 +56,9 @@ class LossWeights:
     # Rotated-IoU term α·(1 − IoU) in the window (0: off): the metric of Table I, which the
     # squared errors' mean box misses where a box may lie on either side of the path.
     alpha_iou: float = 0.0
+    # What the contact head learns (probe.orm.ORMLoss): "window", the paper's contact window, or
+    # "touched", whether the slot's obstacle has been touched yet (causal, so learnable).
+    contact_label: str = constrained("window", choices=("window", "touched"))
 
 
 @dataclass
@@ -124,6 +131,9 @@ class Config:
     # samples exactly what the uninterrupted run would have.
     checkpoint_every_steps: int = constrained(0, ge=0)
     torch_threads: int = constrained(2, ge=1)
+    # Where the model trains: "cpu", or "cuda" (the current GPU; CUDA_VISIBLE_DEVICES picks it).
+    # Refused at launch on a machine without CUDA (probe.devices); checkpoints load on either.
+    device: str = constrained("cpu", choices=DEVICES)
     ship_dir: str = ""
 
 
@@ -191,6 +201,16 @@ def crop(batch, max_len: int):
     return batch[:, :max_len] if batch.shape[1] > max_len else batch
 
 
+def device_of(module: torch.nn.Module) -> torch.device:
+    """The device of ``module``'s parameters (the CPU for one without any)."""
+    return next((p.device for p in module.parameters()), torch.device("cpu"))
+
+
+def on_device(batch, device: torch.device):
+    """``batch`` on ``device``: itself on the CPU (where batches are sampled), a copy elsewhere."""
+    return batch if device.type == "cpu" else batch.to(device)
+
+
 class LossAverage:
     """The loss terms of :class:`~probe.orm.ORMLoss` averaged over trajectories, batch by batch."""
 
@@ -211,11 +231,13 @@ class LossAverage:
 
 
 def validation_loss(orm, loss_fn, batches, max_len: int, deploy=None) -> dict:
-    """The loss terms over ``batches``, weighted by trajectories, and their sum ``loss``."""
+    """The loss terms over ``batches`` (on the CPU; each is moved to ``orm``'s device), weighted by
+    trajectories, and their sum ``loss``."""
     orm.eval()
     avg = LossAverage(loss_fn)
+    device = device_of(orm)
     for batch in batches:
-        avg.add(crop(batch, max_len))
+        avg.add(on_device(crop(batch, max_len), device))
     orm.train()
     return avg.result()
 
@@ -238,7 +260,7 @@ def train_transform(cfg: Config) -> Compose | None:
 
 def warn_slow_autocast(cfg: Config) -> None:
     """Warns when ``orm.autocast_dtype`` is bfloat16 on a CPU that emulates it (AVX2 only)."""
-    if cfg.orm.autocast_dtype == "bfloat16" and not native_bf16_ok():
+    if cfg.device == "cpu" and cfg.orm.autocast_dtype == "bfloat16" and not native_bf16_ok():
         warnings.warn(f"orm.autocast_dtype: bfloat16 on a CPU without native bfloat16 "
                       f"({torch.backends.cpu.get_cpu_capability()}): a training step runs ~10x slower than "
                       "float32 here; set orm.autocast_dtype=null", RuntimeWarning, stacklevel=2)
@@ -248,10 +270,12 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
     """Trains (and resumes, and ships) the ORM of ``cfg``.
 
     ``validate``: scores the model on the validation split after each epoch
-    (``validate(orm, loss_fn, batches, max_len, deploy) -> dict`` of figures, ``loss`` among them);
+    (``validate(orm, loss_fn, batches, max_len, deploy) -> dict`` of figures, ``loss`` among them;
+    the batches are on the CPU, the model on ``cfg.device``);
     the ``train_orm`` recipe passes :func:`probe.eval.validation.validate`, which scores as Table I
     does. None: the validation loss terms only (:func:`validation_loss`).
     """
+    device = resolve_device(cfg.device)  # first: a GPU config on a machine without one stops here
     validate = validate or validation_loss
     warn_slow_autocast(cfg)
     torch.set_num_threads(cfg.torch_threads)
@@ -274,7 +298,8 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
     orm = ORM(cfg.orm)
     if cfg.init_from:
         orm.load_state_dict(load_orm_checkpoint(cfg.init_from, cfg.orm, deepen=cfg.init_deepen).state_dict())
-    loss_fn = ORMLoss(orm, **asdict(cfg.loss))
+    orm.to(device)
+    loss_fn = ORMLoss(orm, **asdict(cfg.loss)).to(device)
     optim = torch.optim.Adam(orm.parameters(), lr=cfg.lr)
     steps_per_epoch = cfg.steps_per_epoch or max(1, len(train_ds) // cfg.batch_size)
     sched = make_lr_scheduler(optim, cfg, total_steps=cfg.epochs * steps_per_epoch)
@@ -302,9 +327,10 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
                                   f"dataset_dir {cfg.dataset_dir!r} hashes {data_hash}; regenerate it with the "
                                   "collect config and seed the run names, or start a new output_dir")
         orm.load_state_dict(ck["state"]["orm"])
-        optim.load_state_dict(ck["state"]["optim"])
+        optim.load_state_dict(ck["state"]["optim"])  # moves the saved state to the parameters' device
         sched.load_state_dict(ck["state"]["sched"])
         set_rng_state(ck["state"]["rng"])
+        set_cuda_rng_state(device, ck["state"])
         if "sampler" in ck["state"]:
             train_rb.sampler.load_state_dict(ck["state"]["sampler"])
         epoch, step, wall, best = (ck["meta"][k] for k in ("epoch", "step", "wall_s", "best_val"))
@@ -327,8 +353,8 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
     def save_train_state(position: dict) -> dict:
         """Writes checkpoint.pt at ``position`` (epochs done, and the step inside the next one);
         returns its meta."""
-        state = {"orm": orm.state_dict(), "optim": optim.state_dict(), "sched": sched.state_dict(),
-                 "rng": rng_state(), "sampler": train_rb.sampler.state_dict()}
+        state = {"orm": to_cpu(orm.state_dict()), "optim": to_cpu(optim.state_dict()), "sched": sched.state_dict(),
+                 "rng": rng_state(), **cuda_rng_state(device), "sampler": train_rb.sampler.state_dict()}
         meta = {**position, "step": step, "wall_s": time.time() - t0, "best_val": best, "validation": val, **manifest}
         save_checkpoint(ckpt, "orm_train", arch, state, meta)
         return meta
@@ -354,7 +380,7 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
         tokens = epoch_tokens
         t_epoch = time.time() - epoch_s
         for i in bar:
-            batch = crop(train_rb.sample(), cfg.max_len)
+            batch = on_device(crop(train_rb.sample(), cfg.max_len), device)
             out = loss_fn(batch)
             loss = sum(out[k] for k in loss_terms(out))
             optim.zero_grad(set_to_none=True)
