@@ -367,8 +367,24 @@ def _worker_died(w: int, code: int, task: WorkerTask) -> Exception:
     return RuntimeError(f"collection worker {w} exited with code {code} before finishing")
 
 
-def _ray_main(task: WorkerTask, q) -> dict:
-    return run_worker(task, progress=lambda n: q.put(n))
+def _ray_main(task: WorkerTask, q, cwd: str) -> dict:
+    """One Ray task, run in the driver's working directory ``cwd``: relative paths (output_dir,
+    checkpoints, controller params) then mean on every node what they mean to the driver, as they
+    do for worker processes. A node started by ``ray start`` runs its tasks in its own directory.
+    The stats name the node that ran the task."""
+    import ray
+
+    node = ray.get_runtime_context().get_node_id()
+    here = os.getcwd()
+    try:
+        os.chdir(cwd)
+    except OSError as e:
+        raise UserError(f"Ray node {node}: cannot enter the driver's working directory {cwd} ({e.strerror}); "
+                        f"every node must see it, and output_dir, at the same path") from None
+    try:
+        return run_worker(task, progress=q.put) | {"node": node}
+    finally:
+        os.chdir(here)
 
 
 def _run_ray(tasks: Sequence[WorkerTask], bar, address: str | None) -> list[dict]:
@@ -388,17 +404,18 @@ def _run_ray(tasks: Sequence[WorkerTask], bar, address: str | None) -> list[dict
         # The queue actor must not hold a CPU, or it would keep a worker task from being scheduled.
         q = Queue(actor_options={"num_cpus": 0})
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_main)
-        refs = [remote.remote(t, q) for t in tasks]
+        refs = [remote.remote(t, q, os.getcwd()) for t in tasks]
         pending = list(refs)
         while pending:
-            _, pending = ray.wait(pending, timeout=0.5)
+            ready, pending = ray.wait(pending, timeout=0.5)
+            ray.get(ready)  # a failed worker ends the run now, not when the others finish
             while not q.empty():
                 bar.update(q.get())
         while not q.empty():
             bar.update(q.get())
         return ray.get(refs)
     finally:
-        if started:
+        if started:  # a joined cluster keeps running: shutdown() only disconnects this driver
             ray.shutdown()
 
 

@@ -1,12 +1,13 @@
 # probe run collect --config collect_large
 # The paper-scale dataset (180K trajectories before curation, the 3 shipped pi_nav policies) as Ray
 # tasks: set ray_address=auto (or host:port) to join a running cluster, whose nodes must all see
-# output_dir (a shared filesystem); with ray_address null a local cluster of `workers` CPUs starts.
+# output_dir and the driver's working directory at the same paths (a shared filesystem; relative
+# paths resolve in that directory); with ray_address null a local cluster of `workers` CPUs starts.
 output_dir: data/collect_large
 seed: 0
 env:
   task: navigation
-  num_envs: 32
+  num_envs: 128  # scenes a worker: the controllers' per-step Python is paid once a batch (see collect_cpu)
   nthread: 1
   difficulty: [easy, medium, hard]
   time_limit: 60.0
