@@ -16,7 +16,9 @@ check the config against the recipe's cached schema first (no torch, well under 
 against the real ``Config`` once the recipe is imported.
 
 ``probe run`` writes ``output_dir/config.yaml`` (atomically) just before the recipe starts, and
-takes it back if the recipe refuses to start (a :class:`UserError` before it wrote anything). A
+takes it back if the recipe refuses to start (a :class:`UserError` before it wrote anything); a
+``device`` the machine lacks (:class:`~probe.devices.DeviceError`) is reported with where the key
+was set, the config file or the command line. A
 folder whose ``config.yaml`` holds another config is refused unless ``resume=true`` or
 ``overwrite=true`` is given (recipes without such keys take them as the CLI's own).
 """
@@ -45,6 +47,7 @@ from probe.config import (
     save_config,
     to_yaml,
 )
+from probe.devices import DeviceError
 from probe.errors import UserError
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
@@ -248,6 +251,17 @@ def _check_output_dir(cfg, flags: dict[str, bool]) -> None:
         )
 
 
+def _key_source(key: str, recipe: registry.Recipe, path: Path | None, overrides: Sequence[str]) -> str:
+    """Where config key ``key`` (``a.b``) got its value: the command line if an override set it or a
+    section above it, else the config file (or the recipe's defaults)."""
+    parts = key.split(".")
+    for text in overrides:
+        set_at = text.split("=", 1)[0].split(".")
+        if set_at == parts[:len(set_at)]:
+            return "command line"
+    return _shown(path) if path is not None else f"recipe '{recipe.name}' defaults"
+
+
 def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
     out = {}
     for p in folder.rglob("*") if folder.is_dir() else ():
@@ -293,10 +307,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"{PROG}: running recipe '{recipe.name}'; resolved config: {saved}", file=sys.stderr)
     try:
         module.main(cfg)
-    except UserError:
+    except UserError as e:
         # Refused before it wrote anything: leave the folder as it was.
         if _snapshot(out) == before:
             _restore(saved, previous, out if created else None)
+        if isinstance(e, DeviceError):  # a device this machine lacks: name where the key was set
+            raise ConfigError(f"{_key_source(e.key, recipe, path, args.overrides)}: {e}") from None
         raise
     return 0
 

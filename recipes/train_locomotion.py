@@ -5,7 +5,8 @@
 TorchRL parts throughout (see :mod:`probe.policies.trainer`): a ``Collector`` on
 ``TransformedEnv(ProbeEnv, loc_transforms)``, ``GAE``, ``ClipPPOLoss``, a ``ReplayBuffer`` of
 minibatches; the student adaptation module is regressed onto the privileged physics in the same
-optimiser step. ``resume=true`` continues from ``output_dir/checkpoint.pt``.
+optimiser step. ``resume=true`` continues from ``output_dir/checkpoint.pt``. ``device: cuda`` puts
+the networks and the training batches on the GPU; the physics stays on the CPU.
 """
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
+from probe.config import constrained
+from probe.devices import DEVICES, resolve_device
 from probe.envs.factory import EnvConfig, build_env
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig, loc_transforms
 from probe.policies.ppo import PPOConfig
@@ -34,6 +37,9 @@ class Config:
     checkpoint_every: int = 25  # iterations
     resume: bool = False
     torch_threads: int = 1  # the physics threads take the cores while collecting
+    # Where the networks train: "cpu", or "cuda" (the current GPU; CUDA_VISIBLE_DEVICES picks it). The
+    # MuJoCo scenes step on the CPU either way. Refused at launch on a machine without CUDA.
+    device: str = constrained("cpu", choices=DEVICES)
 
 
 def tracking_errors(data: TensorDict) -> dict:
@@ -47,6 +53,7 @@ def tracking_errors(data: TensorDict) -> dict:
 
 
 def main(cfg: Config) -> None:
+    device = resolve_device(cfg.device)  # first: a GPU config on a machine without one stops here
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     if cfg.policy.action_scale != cfg.env.action_scale:
@@ -65,4 +72,4 @@ def main(cfg: Config) -> None:
               arch_config={"policy": asdict(cfg.policy)},
               manifest={"recipe": "train_locomotion", "config": asdict(cfg), "seed": cfg.seed},
               resume=cfg.resume, checkpoint_every=cfg.checkpoint_every, extra_loss=adaptation_loss,
-              batch_log=tracking_errors, desc="train_locomotion")
+              batch_log=tracking_errors, desc="train_locomotion", device=device)

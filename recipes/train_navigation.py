@@ -5,6 +5,8 @@
 The env is :class:`~probe.policies.hierarchy.NavigationEnv` on Easy/Medium/Hard corridors, π_nav
 reads the strided 30 s history (:mod:`probe.policies.navigation`) and the critic the boxes' ground
 truth. The paper's M = 3 policies differ in seed and reward combination: one config each.
+``device: cuda`` puts π_nav's networks and the training batches on the GPU; the physics and the
+frozen π_loc, which step with it, stay on the CPU.
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from tensordict import TensorDict
 
+from probe.config import constrained
+from probe.devices import DEVICES, resolve_device
 from probe.envs.factory import EnvConfig
 from probe.policies.hierarchy import build_hierarchy
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
@@ -34,6 +38,9 @@ class Config:
     checkpoint_every: int = 25
     resume: bool = False
     torch_threads: int = 1
+    # Where π_nav trains: "cpu", or "cuda" (the current GPU; CUDA_VISIBLE_DEVICES picks it). The MuJoCo
+    # scenes and the frozen π_loc step on the CPU either way. Refused at launch on a machine without CUDA.
+    device: str = constrained("cpu", choices=DEVICES)
 
 
 def navigation_stats(data: TensorDict) -> dict:
@@ -44,6 +51,7 @@ def navigation_stats(data: TensorDict) -> dict:
 
 
 def main(cfg: Config) -> None:
+    device = resolve_device(cfg.device)  # first: a GPU config on a machine without one stops here
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     h = build_hierarchy(cfg.env, cfg.seed, loc_checkpoint=cfg.loc_checkpoint,
@@ -55,4 +63,4 @@ def main(cfg: Config) -> None:
               manifest={"recipe": "train_navigation", "config": asdict(cfg), "seed": cfg.seed,
                         "policy_id": cfg.policy_id},
               resume=cfg.resume, checkpoint_every=cfg.checkpoint_every, batch_log=navigation_stats,
-              desc=f"train_navigation[{cfg.policy_id}]")
+              desc=f"train_navigation[{cfg.policy_id}]", device=device)

@@ -87,6 +87,34 @@ def test_recipe_with_missing_checkpoint(tmp_path):
                       "output_dir=" + str(tmp_path / "out"), cwd=tmp_path), "none.pt")
 
 
+def _has_cuda() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+@pytest.mark.skipif(_has_cuda(), reason="this machine has CUDA: the GPU configs would run")
+@pytest.mark.parametrize("recipe, config", [("train_orm", "train_orm_paper"),
+                                            ("train_locomotion", "train_locomotion_large"),
+                                            ("train_navigation", "train_navigation_large_1")])
+def test_a_gpu_config_without_cuda_stops_before_it_runs(tmp_path, recipe, config):
+    out = tmp_path / "out"
+    r = probe("run", recipe, "--config", config, f"output_dir={out}", cwd=tmp_path)
+    check_error(r, f"{config}.yaml: key 'device' is 'cuda', but torch finds no CUDA device here",
+                "set device=cpu to run on the CPU")
+    assert not out.exists()  # refused before it wrote anything: the resolved config is taken back too
+    assert "valid config" in probe("validate", config, cwd=tmp_path).stdout  # valid anywhere; refused at run time
+
+
+@pytest.mark.skipif(_has_cuda(), reason="this machine has CUDA: the run would start")
+def test_device_cuda_on_the_command_line_is_blamed_on_it(tmp_path):
+    r = probe("run", "train_orm", "--config", "train_orm_cpu", "device=cuda", f"output_dir={tmp_path / 'out'}",
+              cwd=tmp_path)
+    check_error(r, "command line: key 'device' is 'cuda'")
+    check_error(probe("validate", "train_orm_cpu", "device=gpu", cwd=tmp_path),
+                "command line: key 'device' must be one of 'cpu', 'cuda', got 'gpu'")
+
+
 HEAVY = ("torch", "mujoco", "torchrl", "dm_control")
 _TIMED = """
 import sys, time

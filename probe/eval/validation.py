@@ -12,8 +12,8 @@ import torch
 from probe.eval.detection import summarise_detection
 from probe.eval.scoring import score_episode
 from probe.eval.tables import CATEGORIES, TABLE_ROWS
-from probe.orm.reconstructor import DeploySettings, Reconstructor
-from probe.orm.training import LossAverage, crop
+from probe.orm.reconstructor import DeploySettings, Estimate, Reconstructor
+from probe.orm.training import LossAverage, crop, device_of, on_device
 
 __all__ = ["validate"]
 
@@ -30,8 +30,12 @@ def validate(orm, loss_fn, batches, max_len: int, deploy: DeploySettings = Deplo
     choosing on validation by row. The deployed estimator as a detector
     (:mod:`probe.eval.detection`, at ``deploy.contact_threshold``): ``recall_<row>`` and
     ``recall_min`` over the rows, ``false_per_scene_<category>`` and ``false_per_scene_max``.
+
+    The batches are on the CPU; the model runs them where ``orm`` is (``train_orm``'s ``device``)
+    and is scored on the CPU.
     """
     orm.eval()
+    device = device_of(orm)
     loss = LossAverage(loss_fn)
     looks = {"raw": Reconstructor(orm), "mirrored": Reconstructor(orm, DeploySettings(mirror_average=True)),
              "deployed": Reconstructor(orm, deploy)}
@@ -39,8 +43,9 @@ def validate(orm, loss_fn, batches, max_len: int, deploy: DeploySettings = Deplo
     detected, scenes = [], []
     for batch in batches:
         batch = crop(batch, max_len)
-        loss.add(batch)
-        answers = {k: r.episode(batch) for k, r in looks.items()}
+        on = on_device(batch, device)
+        loss.add(on)
+        answers = {k: Estimate(*(e.cpu() for e in r.episode(on))) for k, r in looks.items()}
         ob = batch["obstacles"]
         lengths = batch["mask"].sum(-1).tolist()
         window = (ob["contact"].bool() & batch["mask"][..., None]).numpy()  # the label window (B, T, S)

@@ -238,8 +238,8 @@ class Reconstructor:
     # ------------------------------------------------------------------ offline
     def _reflect(self, name: str, x: torch.Tensor) -> torch.Tensor:
         if name in _JOINT_CHANNELS:
-            return x[..., self._joint_index] * self._joint_sign.to(x.dtype)
-        return x * torch.tensor([1.0, -1.0, -1.0], dtype=x.dtype)  # pose (x, y, yaw)
+            return x[..., self._joint_index.to(x.device)] * self._joint_sign.to(x)
+        return x * torch.tensor([1.0, -1.0, -1.0], dtype=x.dtype, device=x.device)  # pose (x, y, yaw)
 
     @torch.no_grad()
     def episode(self, inputs: Mapping[str, Any]) -> Estimate:

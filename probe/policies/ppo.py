@@ -46,14 +46,18 @@ class PPOUpdater:
         cfg: PPO settings.
         frames_per_batch: batch size, for the replay buffer.
         extra_loss: optional ``minibatch -> (loss, name)`` added to the PPO loss (the student's regression).
+        device: where the networks are: the batch is stored and its minibatches drawn there.
     """
 
     def __init__(self, loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, params, cfg: PPOConfig,
-                 frames_per_batch: int, extra_loss: Callable[[TensorDictBase], torch.Tensor] | None = None):
+                 frames_per_batch: int, extra_loss: Callable[[TensorDictBase], torch.Tensor] | None = None,
+                 device: torch.device | str = "cpu"):
         self.loss_fn, self.optim, self.params, self.cfg = loss_fn, optim, list(params), cfg
         self.extra_loss = extra_loss
         self.lr = cfg.lr
-        self.buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
+        self.device = torch.device(device)
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=self.device),
+                                   sampler=SamplerWithoutReplacement(),
                                    batch_size=max(1, frames_per_batch // cfg.minibatches))
 
     def set_lr(self, lr: float) -> None:
@@ -84,7 +88,7 @@ class PPOUpdater:
         self.buffer.empty()
         self.buffer.extend(batch)
         keys = ("loss_objective", "loss_critic", "loss_entropy")
-        stats = {k: torch.zeros(()) for k in (*keys, "loss_extra", "kl")}
+        stats = {k: torch.zeros((), device=self.device) for k in (*keys, "loss_extra", "kl")}
         n = 0
         threads = torch.get_num_threads()
         torch.set_num_threads(c.update_threads)  # the physics threads are idle during the update

@@ -5,6 +5,10 @@ runs the epochs; every ``checkpoint_every`` iterations the networks, optimiser, 
 counters and every RNG are written atomically to ``output_dir/checkpoint.pt``; a resumed run
 continues from there (its episodes restart from fresh resets). Scalars go to a CSV logger
 (TensorBoard as well when installed); a tqdm bar shows progress.
+
+On ``device`` cuda the networks, PPO's loss, the optimiser state and the collected batch live on
+the GPU while the env steps on the CPU: the collector moves each step's data between the two
+(its ``env_device``, ``policy_device`` and ``storing_device``). Checkpoints hold CPU tensors.
 """
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
 from probe.checkpoint import atomic_write_json, git_commit, load_checkpoint, save_checkpoint
+from probe.devices import cuda_rng_state, set_cuda_rng_state, to_cpu
 from probe.policies.ppo import PPOConfig, PPOUpdater
 from probe.seeding import rng_state, set_rng_state
 
@@ -38,7 +43,8 @@ def _set_env_rng_state(probe_env, state: dict) -> None:
 
 def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Module, cfg: PPOConfig, num_envs: int,
               output_dir: str, kind: str, arch_config: dict, manifest: dict, resume: bool, checkpoint_every: int,
-              extra_loss: Callable | None = None, batch_log: Callable | None = None, desc: str = "train") -> dict:
+              extra_loss: Callable | None = None, batch_log: Callable | None = None, desc: str = "train",
+              device: torch.device | str = "cpu") -> dict:
     """Trains ``actor``/``critic`` with PPO on ``env``; returns the final counters.
 
     Args:
@@ -49,17 +55,22 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
         arch_config: architecture checked on resume (``{"policy": ...}``).
         extra_loss: ``minibatch -> loss`` added to PPO's (π_loc's student regression).
         batch_log: ``batch -> {name: float}`` logged every 5 iterations.
+        device: where ``networks`` (moved there), the loss, the optimiser and the collected batches
+            live (:func:`probe.devices.resolve_device`); the env stays where it is.
     """
+    device = torch.device(device)
     os.makedirs(output_dir, exist_ok=True)
     ckpt_path = os.path.join(output_dir, "checkpoint.pt")
+    networks.to(device)
     optim = torch.optim.Adam(networks.parameters(), lr=cfg.lr)
     iteration, frames, wall, lr = 0, 0, 0.0, cfg.lr
     if resume and os.path.exists(ckpt_path):
         ck = load_checkpoint(ckpt_path, f"{kind}_train", arch_config)
         networks.load_state_dict(ck["state"]["policy"])
-        optim.load_state_dict(ck["state"]["optim"])
+        optim.load_state_dict(ck["state"]["optim"])  # moves the saved state to the parameters' device
         iteration, frames, wall, lr = (ck["meta"][k] for k in ("iteration", "frames", "wall_s", "lr"))
         set_rng_state(ck["state"]["rng"])
+        set_cuda_rng_state(device, ck["state"])
         _set_env_rng_state(probe_env, ck["state"]["env_rng"])
         print(f"resumed from {ckpt_path} at iteration {iteration} ({frames} frames)")
     elif resume:
@@ -68,9 +79,14 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
     loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                           critic_coeff=cfg.critic_coeff, loss_critic_type="l2", normalize_advantage=True)
     frames_per_batch = cfg.steps_per_env * num_envs
+    # On the CPU the collector keeps its defaults (everything where the env is); on a GPU it moves each
+    # step's data to the policy and the collected batch to the GPU, and the actions back to the env.
+    devices = {} if device.type == "cpu" else {"env_device": env.device or "cpu", "policy_device": device,
+                                               "storing_device": device}
     collector = Collector(env, collect_policy, frames_per_batch=frames_per_batch, total_frames=-1,
-                          auto_register_policy_transforms=False)
-    updater = PPOUpdater(loss_fn, optim, networks.parameters(), cfg, frames_per_batch, extra_loss=extra_loss)
+                          auto_register_policy_transforms=False, **devices)
+    updater = PPOUpdater(loss_fn, optim, networks.parameters(), cfg, frames_per_batch, extra_loss=extra_loss,
+                         device=device)
     updater.set_lr(lr)
     loggers = [CSVLogger(exp_name="log", log_dir=output_dir)]
     try:
@@ -86,8 +102,8 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
 
     def checkpoint():
         meta = {"iteration": iteration, "frames": frames, "wall_s": time.time() - t_start, "lr": updater.lr, **manifest}
-        state = {"policy": networks.state_dict(), "optim": optim.state_dict(), "rng": rng_state(),
-                 "env_rng": _env_rng_state(probe_env)}
+        state = {"policy": to_cpu(networks.state_dict()), "optim": to_cpu(optim.state_dict()), "rng": rng_state(),
+                 **cuda_rng_state(device), "env_rng": _env_rng_state(probe_env)}
         save_checkpoint(ckpt_path, f"{kind}_train", arch_config, state, meta)
 
     t_prev = time.time()

@@ -16,4 +16,7 @@ ppo:
   update_threads: 16
 checkpoint_every: 50
 torch_threads: 4
+# The networks, PPO's loss, the optimiser and the training batches on the GPU; the scenes step on
+# the CPU's 16 physics threads. Refused at launch where torch finds no CUDA device (device=cpu runs it there).
+device: cuda
 resume: false

@@ -19,4 +19,7 @@ ppo:
   update_threads: 16
 checkpoint_every: 25
 torch_threads: 4
+# π_nav's networks, PPO's loss, the optimiser and the training batches on the GPU; the scenes and
+# the frozen π_loc step on the CPU. Refused at launch where torch finds no CUDA device (device=cpu runs it there).
+device: cuda
 resume: false

@@ -22,4 +22,7 @@ epochs: 20
 batch_size: 16
 max_len: 1500
 lr: 0.0001
+# The model, its optimiser and each sampled batch on the GPU (bfloat16 autocast there); sampling and
+# augmentation on the CPU. Refused at launch where torch finds no CUDA device (device=cpu runs it there).
+device: cuda
 resume: false

@@ -92,3 +92,32 @@ def test_kl_adaptive_learning_rate_lowers_lr_on_large_steps():
             gae(td)
         updater.update(td)
     assert updater.lr < 1.0  # lr 1 moves a std-0.14 policy far: the KL schedule backs off
+
+
+def _bandit_update(**device):
+    """One PPO update of a fresh 1-d bandit policy (seeded); returns its parameters after it."""
+    torch.manual_seed(0)
+    mean = TensorDictModule(nn.Linear(1, 1), in_keys=["obs"], out_keys=["mean"])
+    scale = TensorDictModule(AddStateIndependentNormalScale(1, init_value=0.0), in_keys=["mean"], out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(TensorDictSequential(mean, scale), in_keys=["loc", "scale"], out_keys=["action"],
+                               distribution_class=IndependentNormal, return_log_prob=True)
+    critic = ValueOperator(nn.Linear(1, 1), in_keys=["obs"])
+    loss_fn = ClipPPOLoss(actor, critic, entropy_coeff=0.0, normalize_advantage=True)
+    cfg = PPOConfig(epochs=2, minibatches=2, lr=0.05)
+    params = list(actor.parameters()) + list(critic.parameters())
+    updater = PPOUpdater(loss_fn, torch.optim.Adam(params, lr=cfg.lr), params, cfg, frames_per_batch=32, **device)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        td = actor(TensorDict({"obs": torch.ones(32, 1)}, [32]))
+        td["next"] = TensorDict({"obs": torch.ones(32, 1), "reward": -(td["action"] - 2.0) ** 2,
+                                 "done": torch.ones(32, 1, dtype=torch.bool),
+                                 "terminated": torch.ones(32, 1, dtype=torch.bool)}, [32])
+        GAE(gamma=0.0, lmbda=1.0, value_network=critic)(td)
+    stats = updater.update(td)
+    assert updater.buffer.storage.device == torch.device("cpu")  # the batch is stored where the networks are
+    return stats, [p.detach().clone() for p in params]
+
+
+def test_device_cpu_updates_as_the_default():
+    (stats_a, a), (stats_b, b) = _bandit_update(), _bandit_update(device="cpu")
+    assert stats_a == stats_b
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
