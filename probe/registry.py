@@ -179,7 +179,7 @@ RECIPES: tuple[Recipe, ...] = (
     Recipe("eval_locomotion", configs=("eval_locomotion_cpu",),
            summary="tracking, fall and push-fall rates of pi_loc or the scripted trot"),
     Recipe("train_navigation", configs=("train_navigation_cpu_1", "train_navigation_cpu_2", "train_navigation_cpu_3",
-                                         "train_navigation_large_1"),
+                                         "train_navigation_cpu_oracle", "train_navigation_large_1"),
            summary="PPO for a navigation policy pi_nav over the frozen pi_loc (resumable)"),
     Recipe("collect", configs=("collect_cpu", "collect_large"),
            summary="collect, store and curate the ORM trajectory dataset (resumable; processes or Ray)"),

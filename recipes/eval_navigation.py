@@ -14,10 +14,18 @@ best, by turning it or pushing it aside, and
 ``success_by_movable_length``: success per bin of the movable box's length across the corridor,
 where the long boxes that jam against the static row show up.
 
-``coverage.json`` maps each difficulty to what the policies solve together on its (shared) scenes:
-``any_policy_success_rate`` (solved by at least one: a floor on how many scenes can be solved at
-all, and what the policy mix can show the dataset), ``all_policies_success_rate``, and the first
-per length bin.
+With ``oracle`` set, the sighted oracle π_nav (``policy.privileged_actor``: its actor reads the
+boxes' ground truth; config ``train_navigation_cpu_oracle``) runs after the blind policies on the
+same scenes and is its own row, ``oracle``, of ``metrics.json``. With Hard among the difficulties,
+each blind policy's row then gains ``hard_success_vs_oracle`` (its Hard success over the oracle's;
+None when the oracle solves no Hard scene) and ``meets_oracle_target`` (Hard success ≥ 0.85 × the
+oracle's: the Hard target). The oracle is a reference only: ``policies`` refuses an oracle
+checkpoint, so it is never shipped nor counted in ``coverage.json``.
+
+``coverage.json`` maps each difficulty to what the blind policies solve together on its (shared)
+scenes: ``any_policy_success_rate`` (solved by at least one: a floor on how many scenes can be
+solved at all, and what the policy mix can show the dataset), ``all_policies_success_rate``, and
+the first per length bin.
 """
 from __future__ import annotations
 
@@ -59,6 +67,9 @@ class Config:
     # Write each evaluated policy as <ship_dir>/<id>.pt with <id>.manifest.json (training meta + these
     # figures): how the package's shipped navigation checkpoints are made.
     ship_dir: str = ""
+    # A sighted oracle π_nav checkpoint (train_navigation_cpu_oracle's): evaluated on the same scenes
+    # as the row "oracle", the reference of the blind policies' Hard target. Empty: no oracle row.
+    oracle: str = ""
 
 
 # A movable box counts as pushed when it went further than this (m) from where it started.
@@ -66,6 +77,10 @@ PUSHED = 0.1
 # Bin edges (m) of the movable box's length l for success_by_movable_length: the sampler's range
 # 0.4-1.7 m; past 1.1 m, less than 0.9 m is left on both sides together in the 2 m corridor.
 MOVABLE_LENGTH_BINS = (0.4, 0.8, 1.1, 1.4, 1.7)
+# The oracle's row in metrics.json, and the Hard target: each blind policy's Hard success at least
+# this share of the oracle's on the same scenes.
+ORACLE_ROW = "oracle"
+ORACLE_TARGET = 0.85
 
 
 def success_by_length(success: torch.Tensor, length: torch.Tensor, edges=MOVABLE_LENGTH_BINS) -> dict:
@@ -163,6 +178,15 @@ def coverage(success: dict[str, torch.Tensor], movable_length: torch.Tensor) -> 
             "episodes": int(stacked.shape[1])}
 
 
+def oracle_comparison(blind_success: float, oracle_success: float, target: float = ORACLE_TARGET) -> dict:
+    """A blind policy's Hard success against the oracle's on the same scenes:
+    ``hard_success_vs_oracle`` (the ratio; None when the oracle solved none) and
+    ``meets_oracle_target`` (``blind_success >= target * oracle_success``, to rounding: both rates
+    count the same episodes)."""
+    return {"hard_success_vs_oracle": blind_success / oracle_success if oracle_success > 0 else None,
+            "meets_oracle_target": bool(blind_success >= target * oracle_success - 1e-9)}
+
+
 def scene_seed(seed: int, difficulty: str) -> int:
     """The scene seed of one difficulty: fixed by the difficulty itself, not by its place in the
     ``difficulties`` list, so that ``difficulties=[hard]`` runs the default run's Hard scenes."""
@@ -171,15 +195,36 @@ def scene_seed(seed: int, difficulty: str) -> int:
     return seed + 10 * SCENE_KINDS.index(difficulty)
 
 
+def _check_policies(cfg: Config):
+    """Loads every π_nav before any runs: the blind ones must be blind, the oracle sighted. Returns
+    the oracle (None without one). The loads leave torch's RNG as they found it, so the blind
+    policies' evaluation (sampled with ``deterministic=false``) draws what it drew without an oracle."""
+    if cfg.oracle and ORACLE_ROW in cfg.policies:
+        raise ConfigError(f"policies: '{ORACLE_ROW}' names the oracle's row in metrics.json; rename that policy")
+    with torch.random.fork_rng(devices=[]):
+        for pid, path in cfg.policies.items():
+            if load_navigation_policy(path)[0].config.privileged_actor:
+                raise ConfigError(f"policies.{pid}: {path} is a sighted oracle π_nav (policy.privileged_actor), "
+                                  f"never evaluated, covered or shipped as a blind policy: pass it as oracle={path}")
+        if not cfg.oracle:
+            return None
+        oracle, _ = load_navigation_policy(cfg.oracle)
+    if not oracle.config.privileged_actor:
+        raise ConfigError(f"oracle: {cfg.oracle} is a blind π_nav; the oracle row takes a sighted one "
+                          "(policy.privileged_actor: train_navigation_cpu_oracle)")
+    return oracle
+
+
 def main(cfg: Config) -> None:
     for diff in cfg.difficulties:
         scene_seed(cfg.seed, diff)  # a bad name fails before any policy runs
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
     load_locomotion_policy(cfg.loc_checkpoint)  # fail on a missing π_loc before any π_nav is loaded
+    oracle = _check_policies(cfg)
     results, solved, lengths, scenes = {}, {}, {}, {}
-    for pid, path in cfg.policies.items():
-        policy, meta = load_navigation_policy(path)
+
+    def run(pid: str, policy, blind: bool = True) -> None:
         results[pid] = {}
         for diff in cfg.difficulties:
             env_cfg = EnvConfig(task="navigation", num_envs=cfg.episodes, nthread=cfg.nthread, difficulty=[diff],
@@ -190,9 +235,14 @@ def main(cfg: Config) -> None:
             # Every policy meets the same scenes of a difficulty (one scene seed): coverage lines them up.
             if not torch.equal(scenes.setdefault(diff, episodes["scene"]), episodes["scene"]):
                 raise RuntimeError(f"eval_navigation: {pid} met other {diff} scenes than the policies before it")
-            solved.setdefault(diff, {})[pid] = episodes["success"]
-            lengths[diff] = episodes["movable_length"]
+            if blind:  # coverage.json: what the blind policies, which make the dataset, solve together
+                solved.setdefault(diff, {})[pid] = episodes["success"]
+                lengths[diff] = episodes["movable_length"]
             print(f"{pid} {diff}: {json.dumps(results[pid][diff])}")
+
+    for pid, path in cfg.policies.items():
+        policy, meta = load_navigation_policy(path)
+        run(pid, policy)
         if cfg.ship_dir:
             os.makedirs(cfg.ship_dir, exist_ok=True)
             manifest = {k: meta.get(k) for k in ("recipe", "git_commit", "seed", "frames", "wall_s", "iteration",
@@ -203,6 +253,14 @@ def main(cfg: Config) -> None:
                             {"policy": policy.state_dict()}, manifest)
             atomic_write_json(os.path.join(cfg.ship_dir, f"{pid}.manifest.json"), manifest, default=str)
             print(f"shipped {cfg.ship_dir}/{pid}.pt")
+    if oracle is not None:
+        run(ORACLE_ROW, oracle, blind=False)  # after the blind policies: their evaluation is what it is without it
+        if "hard" in cfg.difficulties:
+            for pid in cfg.policies:
+                results[pid].update(oracle_comparison(results[pid]["hard"]["success_rate"],
+                                                      results[ORACLE_ROW]["hard"]["success_rate"]))
+                print(f"{pid} hard vs oracle: {json.dumps(results[pid]['hard_success_vs_oracle'])} "
+                      f"(target >= {ORACLE_TARGET}: {'met' if results[pid]['meets_oracle_target'] else 'not met'})")
     os.makedirs(cfg.output_dir, exist_ok=True)
     atomic_write_json(os.path.join(cfg.output_dir, "metrics.json"), results)
     together = {diff: coverage(solved[diff], lengths[diff]) for diff in solved}

@@ -25,6 +25,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from probe.checkpoint import CheckpointError
 from probe.policies.hierarchy import COMMAND_LIMIT, NAV_OBS_DIM, nav_observation
 from probe.policies.locomotion import _Q0, PROPRIO_DIM, LocoPolicy, load_locomotion_policy, loc_observation
 from probe.policies.navigation import NavPolicy, load_navigation_policy
@@ -94,6 +95,9 @@ class HierarchyController(TensorDictModuleBase):
 
     def __init__(self, loc: LocoPolicy, nav: NavPolicy, decimation: int = 2, deterministic: bool = True):
         super().__init__()
+        if nav.config.privileged_actor:
+            raise ValueError("HierarchyController: this π_nav is the sighted oracle (policy.privileged_actor); "
+                             "collection runs π_nav blind, as the paper's policies are")
         self.loc, self.nav = loc.eval(), nav.eval()
         # Built once: the deployed modules share the policies' weights (see their docstrings).
         self.loc_deployed, self.nav_deployed = loc.deployed, nav.deployed
@@ -163,7 +167,7 @@ class HierarchyController(TensorDictModuleBase):
 def make_hierarchy_controller(checkpoint: str | None, env=None, loc_checkpoint: str = "probe/checkpoints/locomotion/pi_loc.pt",
                               deterministic: bool = True) -> HierarchyController:
     """The collection factory (``controller: probe.policies.controller:make_hierarchy_controller``):
-    ``checkpoint`` is a π_nav checkpoint, ``loc_checkpoint`` π_loc's."""
+    ``checkpoint`` is a blind π_nav checkpoint (the sighted oracle is refused), ``loc_checkpoint`` π_loc's."""
     if not checkpoint:
         raise ValueError("make_hierarchy_controller: a π_nav checkpoint path is required")
     loc, _ = load_locomotion_policy(loc_checkpoint)
@@ -171,4 +175,7 @@ def make_hierarchy_controller(checkpoint: str | None, env=None, loc_checkpoint: 
         raise ValueError(f"{loc_checkpoint}: π_loc action_scale {loc.config.action_scale} differs from the env's "
                          f"{env.action_scale}")
     nav, _ = load_navigation_policy(checkpoint)
+    if nav.config.privileged_actor:  # a CheckpointError: collection reports it in one line
+        raise CheckpointError(f"{checkpoint}: a sighted oracle π_nav (policy.privileged_actor), a benchmark "
+                              "reference only; collection runs blind π_nav checkpoints")
     return HierarchyController(loc, nav, deterministic=deterministic)

@@ -7,7 +7,9 @@ static one changes the robot's motion over seconds, not within 40 ms, so the str
 and makes the network (and every stored frame) 10× smaller, which is what lets it train on a CPU.
 
 The critic is privileged: it also reads the boxes' ground truth (present, static, pose, size,
-touched), which the actor never sees — the deployed policy stays blind.
+touched), which the actor never sees — the deployed policy stays blind. ``privileged_actor``
+builds the sighted oracle instead, whose actor reads ``nav_critic_obs`` too: a reference benchmark
+(``eval_navigation``'s ``oracle`` row), which collection and shipping refuse.
 
 Keys: ``nav_obs`` (8) from :class:`~probe.policies.hierarchy.NavigationEnv`; ``nav_history``
 (75 · 8) from :class:`StridedHistory`; ``nav_critic_obs`` (600 + 8 S); action ``command`` (3) in
@@ -39,6 +41,11 @@ class NavPolicyConfig:
     actor_hidden: list[int] = field(default_factory=lambda: [256, 128])
     critic_hidden: list[int] = field(default_factory=lambda: [256, 128])
     init_log_std: float = -0.5
+    # The sighted oracle: the actor reads ``nav_critic_obs`` (the history and the boxes' ground truth)
+    # like the critic. What a policy that knows the scene solves within the same budget is the
+    # reference the blind policies' Hard target is set against; it is not the paper's blind π_nav,
+    # so collection and shipping refuse it.
+    privileged_actor: bool = False
 
     @property
     def n_taps(self) -> int:
@@ -140,14 +147,18 @@ class NavPolicy(nn.Module):
         self.config, self.n_slots = cfg, n_slots
         inputs = cfg.n_taps * NAV_OBS_DIM
         critic_inputs = inputs + 8 * n_slots  # nav_critic_obs: the history and 8 ground-truth values per box
-        self.actor_net = MLP(in_features=inputs, out_features=3, num_cells=cfg.actor_hidden, activation_class=nn.ELU)
+        # What the actor reads: the history (blind), or the critic's inputs (the sighted oracle).
+        self.actor_key, actor_inputs = ("nav_critic_obs", critic_inputs) if cfg.privileged_actor \
+            else ("nav_history", inputs)
+        self.actor_net = MLP(in_features=actor_inputs, out_features=3, num_cells=cfg.actor_hidden,
+                             activation_class=nn.ELU)
         last = [m for m in self.actor_net.modules() if isinstance(m, nn.Linear)][-1]
         nn.init.uniform_(last.weight, -1e-3, 1e-3)
         nn.init.zeros_(last.bias)
         self.scale_net = AddStateIndependentNormalScale(3, init_value=cfg.init_log_std)
         self.critic_net = MLP(in_features=critic_inputs, out_features=1, num_cells=cfg.critic_hidden,
                               activation_class=nn.ELU)
-        mean = TensorDictModule(self.actor_net, in_keys=["nav_history"], out_keys=["nav_mean"])
+        mean = TensorDictModule(self.actor_net, in_keys=[self.actor_key], out_keys=["nav_mean"])
         scale = TensorDictModule(self.scale_net, in_keys=["nav_mean"], out_keys=["loc", "scale"])
         self.actor = ProbabilisticActor(
             TensorDictSequential(mean, scale), in_keys=["loc", "scale"], out_keys=["command"],
@@ -157,7 +168,12 @@ class NavPolicy(nn.Module):
         self.critic = ValueOperator(self.critic_net, in_keys=["nav_critic_obs"])
 
     def config_dict(self) -> dict:
-        return {**asdict(self.config), "n_slots": self.n_slots}
+        cfg = asdict(self.config)
+        if not cfg["privileged_actor"]:
+            # A blind policy's config reads as it did before the oracle option existed, so its
+            # checkpoints (shipped, and those a resumed run compares against) keep their bytes.
+            del cfg["privileged_actor"]
+        return {**cfg, "n_slots": self.n_slots}
 
     @property
     def deployed(self) -> "DeployedNav":
@@ -167,7 +183,8 @@ class NavPolicy(nn.Module):
 
 
 class DeployedNav(TensorDictModuleBase):
-    """π_nav's actor for rollouts: ``nav_history`` (B, taps · 8) -> ``command`` (B, 3).
+    """π_nav's actor for rollouts: ``nav_history`` (B, taps · 8) -> ``command`` (B, 3)
+    (the oracle's: ``nav_critic_obs`` (B, taps · 8 + 8 S) -> ``command``).
 
     Under deterministic interaction (the actor's default, and what evaluation and collection use)
     the command is the TanhNormal's deterministic sample, computed as the distribution computes
@@ -180,7 +197,7 @@ class DeployedNav(TensorDictModuleBase):
     def __init__(self, policy: NavPolicy):
         super().__init__()
         self.actor, self.actor_net = policy.actor, policy.actor_net
-        self.in_keys, self.out_keys = ["nav_history"], ["command"]
+        self.in_keys, self.out_keys = [policy.actor_key], ["command"]
         prob = [m for m in policy.actor.modules() if isinstance(m, ProbabilisticTensorDictModule)][0]
         self._default = prob.default_interaction_type
         # The transforms TanhNormal(low=-0.4, high=0.4) applies to its mean (SafeTanh, then affine).
@@ -189,7 +206,7 @@ class DeployedNav(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if (interaction_type() or self._default) is not InteractionType.DETERMINISTIC:
             return self.actor(td)
-        m = self.actor_net(td.get("nav_history"))  # the Normal's mean: AddStateIndependentNormalScale passes it on
+        m = self.actor_net(td.get(self.in_keys[0]))  # the Normal's mean: AddStateIndependentNormalScale passes it on
         for t in self._transforms:
             m = t(m)
         td.set("command", m)
@@ -197,7 +214,8 @@ class DeployedNav(TensorDictModuleBase):
 
 
 def load_navigation_policy(path: str) -> tuple[NavPolicy, dict]:
-    """Loads a shipped (``navigation``) or training (``navigation_train``) π_nav checkpoint."""
+    """Loads a shipped (``navigation``) or training (``navigation_train``) π_nav checkpoint, blind or
+    the sighted oracle (``policy.config.privileged_actor``: the callers that must run blind refuse it)."""
     from probe.checkpoint import CheckpointError, load_checkpoint
 
     try:
@@ -208,9 +226,6 @@ def load_navigation_policy(path: str) -> tuple[NavPolicy, dict]:
         ck = load_checkpoint(path, "navigation_train")
     arch = dict(ck["config"]["policy"])
     n_slots = arch.pop("n_slots", 3)
-    if arch.pop("privileged_actor", False):  # a removed diagnostic option; False is the blind π_nav
-        raise CheckpointError(f"{path}: config field 'policy.privileged_actor' = True: the oracle π_nav option was "
-                              "removed (docs/findings.md); only blind policies load")
     try:
         policy = NavPolicy(NavPolicyConfig(**arch), n_slots=n_slots)
         policy.load_state_dict(ck["state"]["policy"])

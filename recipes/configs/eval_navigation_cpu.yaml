@@ -9,3 +9,5 @@ policies:
 difficulties: [easy, medium, hard]
 episodes: 200
 time_limit: 60.0
+# The sighted oracle's row (the Hard target's reference), e.g. oracle=outputs/train_navigation_cpu_oracle/checkpoint.pt
+oracle: ""

@@ -1,3 +1,5 @@
+import dataclasses
+
 import torch
 from tensordict import TensorDict
 from torchrl.envs import ExplorationType, TransformedEnv, set_exploration_type
@@ -66,3 +68,23 @@ def test_controller_resets_its_histories_at_episode_start():
     assert td["hier", "t"].tolist() == [1, 2]
     assert td["hier", "nav_buffer"][0, :-1].abs().sum() == 0  # env 0 restarted: only its newest step
     assert td["command"].abs().max() <= 0.4
+
+
+def test_collection_refuses_the_sighted_oracle(tmp_path):
+    import pytest
+
+    from probe.checkpoint import CheckpointError, save_checkpoint
+    from probe.data.controllers import PolicyConfig, make_controller
+
+    loc, _ = _policies()
+    oracle = NavPolicy(NavPolicyConfig(actor_hidden=[16], critic_hidden=[16], privileged_actor=True))
+    with pytest.raises(ValueError, match="HierarchyController: this π_nav is the sighted oracle"):
+        HierarchyController(loc, oracle)
+    # Through collection's factory (what `probe run collect` calls): one named line, a CheckpointError.
+    loc_path, oracle_path = str(tmp_path / "pi_loc.pt"), str(tmp_path / "oracle.pt")
+    save_checkpoint(loc_path, "locomotion", {"policy": dataclasses.asdict(loc.config)}, {"policy": loc.state_dict()})
+    save_checkpoint(oracle_path, "navigation", {"policy": oracle.config_dict()}, {"policy": oracle.state_dict()})
+    policy = PolicyConfig(id="o", controller="probe.policies.controller:make_hierarchy_controller",
+                          checkpoint=oracle_path, params={"loc_checkpoint": loc_path})
+    with pytest.raises(CheckpointError, match=r"^\S*oracle\.pt: a sighted oracle π_nav \(policy\.privileged_actor\)"):
+        make_controller(policy, _env())

@@ -34,23 +34,46 @@ def test_policy_outputs_stay_in_the_command_range():
     assert pol.critic(td)["state_value"].shape == (64, 1)
 
 
-def test_load_refuses_a_removed_oracle_policy_and_accepts_a_blind_one(tmp_path):
-    import pytest
+def test_oracle_actor_reads_the_boxes_and_the_blind_one_does_not():
+    torch.manual_seed(0)
+    history = torch.randn(4, 600)
+    boxes, other = torch.randn(4, 24), torch.randn(4, 24)  # the same history, other boxes (3 slots × 8)
+    for privileged, key, width in ((False, "nav_history", 600), (True, "nav_critic_obs", 624)):
+        pol = NavPolicy(NavPolicyConfig(actor_hidden=[8], critic_hidden=[8], privileged_actor=privileged), n_slots=3)
+        assert pol.actor_key == key and pol.actor_net[0].in_features == width  # 600 = 75 taps × 8, + 3 × 8
+        for p in pol.actor_net.parameters():
+            p.data.normal_(0, 0.3)  # the last layer starts near zero; make the inputs show
+        cmds = []
+        for b in (boxes, other):
+            td = TensorDict({"nav_history": history, "nav_critic_obs": torch.cat([history, b], -1)}, [4])
+            cmd = pol.deployed(td.clone())["command"]
+            assert torch.equal(cmd, pol.actor(td.clone())["command"])  # the deployed actor reads the same key
+            cmds.append(cmd)
+        assert torch.equal(cmds[0], cmds[1]) is not privileged  # only the oracle's command follows the boxes
 
-    from probe.checkpoint import CheckpointError, save_checkpoint
+
+def test_load_reads_blind_checkpoints_as_before_and_the_oracle(tmp_path):
+    from probe.checkpoint import save_checkpoint
     from probe.policies.navigation import load_navigation_policy
 
-    pol = NavPolicy(NavPolicyConfig(actor_hidden=[8], critic_hidden=[8]), n_slots=3)
-    for flag in (False, True):  # configs written while the option existed carry it
-        path = str(tmp_path / f"nav_{flag}.pt")
-        save_checkpoint(path, "navigation", {"policy": {**pol.config_dict(), "privileged_actor": flag}},
-                        {"policy": pol.state_dict()})
-        if flag:
-            with pytest.raises(CheckpointError, match="nav_True.pt: config field 'policy.privileged_actor' = True"):
-                load_navigation_policy(path)
-        else:
-            loaded, _ = load_navigation_policy(path)
-            assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), pol.state_dict().values()))
+    torch.manual_seed(0)
+    blind = NavPolicy(NavPolicyConfig(actor_hidden=[8], critic_hidden=[8]), n_slots=3)
+    # A blind policy's config has no privileged_actor: the layout of the shipped checkpoints.
+    assert blind.config_dict() == {"history_steps": 750, "stride": 10, "actor_hidden": [8], "critic_hidden": [8],
+                                   "init_log_std": -0.5, "n_slots": 3}
+    oracle = NavPolicy(NavPolicyConfig(actor_hidden=[8], critic_hidden=[8], privileged_actor=True), n_slots=3)
+    assert oracle.config_dict()["privileged_actor"] is True
+    cases = {"blind": (blind, blind.config_dict()),
+             "blind_flag": (blind, {**blind.config_dict(), "privileged_actor": False}),  # written while c660f08's option existed
+             "oracle": (oracle, oracle.config_dict())}
+    td = TensorDict({"nav_history": torch.randn(2, 600), "nav_critic_obs": torch.randn(2, 624)}, [2])
+    for name, (pol, arch) in cases.items():
+        path = str(tmp_path / f"{name}.pt")
+        save_checkpoint(path, "navigation", {"policy": arch}, {"policy": pol.state_dict()})
+        loaded, _ = load_navigation_policy(path)
+        assert loaded.config.privileged_actor is (name == "oracle")
+        assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), pol.state_dict().values()))
+        assert torch.equal(loaded.deployed(td.clone())["command"], pol.deployed(td.clone())["command"])
 
 
 import os

@@ -1,4 +1,5 @@
-"""recipes/eval_navigation: the exploration mode, the statistics, the length bins, the policies together, the scene seeds."""
+"""recipes/eval_navigation: the exploration mode, the statistics, the length bins, the policies together, the scene seeds,
+the oracle row."""
 import dataclasses
 import json
 from dataclasses import asdict
@@ -12,7 +13,8 @@ from probe.config import ConfigError
 from probe.envs.factory import EnvConfig
 from probe.policies.locomotion import LocoPolicy, LocoPolicyConfig
 from probe.policies.navigation import NavPolicy, NavPolicyConfig
-from recipes.eval_navigation import Config, coverage, evaluate, main, scene_seed, success_by_length, summarize
+from recipes.eval_navigation import (Config, coverage, evaluate, main, oracle_comparison, scene_seed, success_by_length,
+                                     summarize)
 from probe.policies.hierarchy import build_hierarchy
 
 
@@ -101,3 +103,56 @@ def test_main_writes_metrics_and_what_the_policies_solve_together(tmp_path, loc_
     # 0.2 s reaches no goal: nothing is solved by either policy, and both met the same two scenes.
     assert together["medium"]["policies"] == ["a", "b"] and together["medium"]["episodes"] == 2
     assert together["medium"]["any_policy_success_rate"] == 0.0
+
+
+def _nav_checkpoint(path, privileged_actor: bool = False) -> str:
+    nav = NavPolicy(NavPolicyConfig(actor_hidden=[16], critic_hidden=[16], privileged_actor=privileged_actor), n_slots=3)
+    save_checkpoint(str(path), "navigation", {"policy": nav.config_dict()}, {"policy": nav.state_dict()})
+    return str(path)
+
+
+def test_oracle_comparison_is_the_hard_success_ratio_against_0_85():
+    # Oracle 0.5: 0.425 is 0.85 of it (the target, met), 0.4 is 0.8 (not met), 0.6 is 1.2.
+    assert oracle_comparison(0.425, 0.5) == {"hard_success_vs_oracle": 0.85, "meets_oracle_target": True}
+    assert oracle_comparison(0.4, 0.5) == {"hard_success_vs_oracle": 0.8, "meets_oracle_target": False}
+    assert oracle_comparison(0.6, 0.5) == {"hard_success_vs_oracle": 1.2, "meets_oracle_target": True}
+    # 119 / 500 against 140 / 500: 0.85 exactly, though 119 / 500 < 0.85 * (140 / 500) in floating point.
+    assert 119 / 500 < 0.85 * (140 / 500) and oracle_comparison(119 / 500, 140 / 500)["meets_oracle_target"] is True
+    # An oracle that solves nothing: no ratio, and 0 >= 0.85 × 0.
+    assert oracle_comparison(0.0, 0.0) == {"hard_success_vs_oracle": None, "meets_oracle_target": True}
+
+
+def test_main_writes_the_oracle_row_and_each_blind_policys_ratio(tmp_path, loc_path):
+    torch.manual_seed(0)
+    a = _nav_checkpoint(tmp_path / "a.pt")
+    oracle = _nav_checkpoint(tmp_path / "oracle.pt", privileged_actor=True)
+    out = tmp_path / "out"
+    main(Config(output_dir=str(out), loc_checkpoint=loc_path, policies={"a": a}, oracle=oracle,
+                difficulties=["easy", "hard"], episodes=2, time_limit=0.2, nthread=1))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"a", "oracle"} and set(metrics["oracle"]) == {"easy", "hard"}
+    assert metrics["oracle"]["hard"]["episodes"] == 2
+    assert set(metrics["a"]) == {"easy", "hard", "hard_success_vs_oracle", "meets_oracle_target"}
+    blind_hard, oracle_hard = metrics["a"]["hard"]["success_rate"], metrics["oracle"]["hard"]["success_rate"]
+    assert metrics["a"]["hard_success_vs_oracle"] == (blind_hard / oracle_hard if oracle_hard else None)
+    assert metrics["a"]["meets_oracle_target"] == (blind_hard >= 0.85 * oracle_hard)
+    # 0.2 s reaches no goal: neither solves a scene, so there is no ratio and 0 >= 0.85 × 0 meets the target.
+    assert (blind_hard, oracle_hard, metrics["a"]["hard_success_vs_oracle"]) == (0.0, 0.0, None)
+    # coverage.json counts the blind policies only.
+    together = json.loads((out / "coverage.json").read_text())
+    assert together["hard"]["policies"] == ["a"] and together["easy"]["policies"] == ["a"]
+
+
+def test_main_refuses_the_oracle_among_the_blind_policies_and_a_blind_oracle(tmp_path, loc_path):
+    a = _nav_checkpoint(tmp_path / "a.pt")
+    oracle = _nav_checkpoint(tmp_path / "oracle.pt", privileged_actor=True)
+    cfg = Config(output_dir=str(tmp_path / "out"), loc_checkpoint=loc_path, policies={"a": a, "o": oracle},
+                 difficulties=["easy"], episodes=2, time_limit=0.2, nthread=1, ship_dir=str(tmp_path / "ship"))
+    # Refused before anything runs: nothing is evaluated, written or shipped.
+    with pytest.raises(ConfigError, match=r"policies\.o: .*oracle\.pt is a sighted oracle π_nav .*pass it as oracle="):
+        main(cfg)
+    with pytest.raises(ConfigError, match=r"oracle: .*a\.pt is a blind π_nav"):
+        main(dataclasses.replace(cfg, policies={"a": a}, oracle=a))
+    with pytest.raises(ConfigError, match="policies: 'oracle' names the oracle's row"):
+        main(dataclasses.replace(cfg, policies={"oracle": a}, oracle=oracle))
+    assert not (tmp_path / "ship").exists() and not (tmp_path / "out").exists()
