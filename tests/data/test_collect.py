@@ -142,7 +142,11 @@ def test_resume_after_sigkill(tmp_path):
     overrides = ["n_trajectories=8", "env.time_limit=2.0", "env.num_envs=2", "shard_size=1", "workers=2"]
     proc = _cli(tmp_path, out, *overrides)
     deadline = time.time() + 120
-    while not _committed(out) and proc.poll() is None and time.time() < deadline:
+
+    def stored():  # trajectories in committed shards (a shard may hold only a dropped blow-up)
+        return sum(json.loads((out / "shards" / n / "shard.json").read_text())["n_trajectories"] for n in _committed(out))
+
+    while not stored() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)
     assert proc.poll() is None, proc.communicate()[0]
     os.kill(proc.pid, signal.SIGKILL)
