@@ -27,13 +27,6 @@ system that a slot has become meaningful. The default therefore scores the conta
 of every slot (touched, untouched and absent) at every valid step, averaged over the
 valid steps; the other terms stay masked by the window as in the paper.
 
-The contact label (``contact_label``): ``"window"`` (the default, the paper's) is 1 on the contact
-window [t_first_i, t_final], so after the last touch of any obstacle every slot's label drops to 0
-again — which no causal model can know at the time (another touch may follow), so the BCE keeps an
-irreducible part and the head hedges. ``"touched"`` is 1 from t_first_i to the end of the
-trajectory: whether the slot's obstacle has been touched yet, which the history does tell. The
-other terms stay on the window either way.
-
 An IoU term (``alpha_iou`` > 0) adds ``α_iou · (1 − IoU)`` of the predicted
 and true boxes in metres (:func:`~probe.orm.box_iou.rotated_box_iou`), window-masked like the
 pose term: the metric Table I reports. Squared error alone is minimised by the mean of the
@@ -92,8 +85,6 @@ class ORMLoss(LossModule):
         reorder_slots: reorder labels by first contact (idempotent; False if the data
             pipeline already did).
         alpha_iou: weight of the rotated-IoU term ``1 − IoU`` (0: off).
-        contact_label: ``"window"`` (1 on the contact window, the paper's) or ``"touched"``
-            (1 from the first touch on); see the module docstring.
 
     Examples:
         >>> import torch
@@ -148,7 +139,6 @@ class ORMLoss(LossModule):
         contact_over_trajectory: bool = True,
         reorder_slots: bool = True,
         alpha_iou: float = 0.0,
-        contact_label: str = "window",
     ) -> None:
         super().__init__()
         self.orm = orm
@@ -162,9 +152,6 @@ class ORMLoss(LossModule):
         if alpha_iou < 0:
             raise ValueError(f"alpha_iou must be >= 0, got {alpha_iou!r}")
         self.alpha_iou = float(alpha_iou)
-        if contact_label not in ("window", "touched"):
-            raise ValueError(f"contact_label must be 'window' or 'touched', got {contact_label!r}")
-        self.contact_label = contact_label
         self.out_keys = self.out_keys[:4] + ["loss_iou"] * (self.alpha_iou > 0) + self.out_keys[4:]
         self._in_keys = None
 
@@ -250,9 +237,7 @@ class ORMLoss(LossModule):
         )
         pose_sq, size_sq = self._squared_errors(pose_norm, size_norm, pose_t, size_t)
         bce_static = F.binary_cross_entropy_with_logits(static_logit, static.to(static_logit.dtype), reduction="none")
-        contact_target = win if self.contact_label == "window" else (win.cumsum(-2) > 0) & valid
-        bce_contact = F.binary_cross_entropy_with_logits(contact_logit, contact_target.to(contact_logit.dtype),
-                                                         reduction="none")
+        bce_contact = F.binary_cross_entropy_with_logits(contact_logit, contact.to(contact_logit.dtype), reduction="none")
 
         if self.contact_over_trajectory:
             n_valid = mask.sum(-1, keepdim=True).clamp_min(1).to(bce_contact.dtype)  # (..., 1)

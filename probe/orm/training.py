@@ -56,9 +56,6 @@ class LossWeights:
     # Rotated-IoU term α·(1 − IoU) in the window (0: off): the metric of Table I, which the
     # squared errors' mean box misses where a box may lie on either side of the path.
     alpha_iou: float = 0.0
-    # What the contact head learns (probe.orm.ORMLoss): "window", the paper's contact window, or
-    # "touched", whether the slot's obstacle has been touched yet (causal, so learnable).
-    contact_label: str = constrained("window", choices=("window", "touched"))
 
 
 @dataclass

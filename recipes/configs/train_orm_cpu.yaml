@@ -21,13 +21,6 @@ orm:
   context: 1500
   autocast_dtype: null
 loss:
-  # The contact head detects the obstacles (probe.eval.detection). The authors' 1/3 was set against
-  # pose weights summing to 35; here x is weighted 80 and the IoU term adds 32, so their share of
-  # the gradient is ~4x the authors' and the contact term is raised to 2 to restore (and exceed) it.
-  alpha_contact: 2.0
-  # Whether each slot's obstacle has been touched yet: the paper's window ends at the last touch of
-  # any obstacle, which a causal model cannot know at the time, so its label is partly unlearnable.
-  contact_label: touched
   alpha_pose: [80.0, 10.0, 20.0]
   alpha_iou: 32.0
 # The first obstacle touched is movable in ~85 % of curated trajectories (a static box comes first

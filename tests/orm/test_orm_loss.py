@@ -234,24 +234,3 @@ def test_iou_term_by_hand():
 def test_iou_term_refusals():
     with pytest.raises(ValueError, match="alpha_iou must be >= 0"):
         ORMLoss(alpha_iou=-1.0)
-
-
-def test_contact_label_touched_stays_on_after_the_window():
-    # One slot, steps 0-2 valid, 3 padding; the window is step 1 alone (t_first = t_final = 1).
-    B, T, N = 1, 4, 1
-    td = TensorDict({
-        "mask": torch.tensor([[True, True, True, False]]),
-        "obstacles": {"contact": torch.tensor([[[False], [True], [False], [False]]]),
-                      "static": torch.zeros(B, T, N, dtype=torch.bool),
-                      "pose": torch.zeros(B, T, N, 3), "size": torch.ones(B, T, N, 2)},
-        "orm": {"contact_logit": torch.tensor([[[1.0], [2.0], [-1.0], [5.0]]]),
-                "static_logit": torch.zeros(B, T, N), "pose_norm": torch.zeros(B, T, N, 3),
-                "size_norm": torch.zeros(B, T, N, 2)},
-    }, [B, T])
-    # BCE(target, logit): target 0 → softplus(logit), target 1 → softplus(−logit); mean over 3 valid steps, × 1/3.
-    window = ORMLoss()(td)["loss_contact"].item()
-    touched = ORMLoss(contact_label="touched")(td)["loss_contact"].item()
-    assert window == pytest.approx((softplus(1.0) + softplus(-2.0) + softplus(-1.0)) / 3 / 3, rel=1e-5)
-    assert touched == pytest.approx((softplus(1.0) + softplus(-2.0) + softplus(1.0)) / 3 / 3, rel=1e-5)
-    with pytest.raises(ValueError, match="contact_label"):
-        ORMLoss(contact_label="ever")
