@@ -5,7 +5,7 @@
 # grouped by length, a cosine schedule, and the deployed settings (mirror averaging, 0.5 s filter)
 # in validation. Half the training trajectories degraded as a Go1 records them, so that the model
 # serves real logs without losing its clean Table I. float32: resumable on any CPU (bfloat16 autocast
-# is ~10x slower where it is emulated). Resumable: the same command continues a killed run.
+# is ~10x slower where it is emulated).
 output_dir: outputs/train_orm_cpu
 seed: 0
 dataset_dir: data/collect_cpu
@@ -42,5 +42,5 @@ lr_min: 0.00001
 lr_warmup_steps: 200
 max_wall_minutes: 260.0  # with the collection (~1.7 h) within the 6 h of the 2 cores
 torch_threads: 2
-resume: true
+resume: false  # resume=true continues a killed run (the pipeline sets it itself)
 checkpoint_every_steps: 200
