@@ -26,18 +26,7 @@ def test_tiny_navigation_training_round_trip(tmp_path):
     assert policy.config.actor_hidden == [16]
 
 
-def _tensors(x, prefix=""):
-    if torch.is_tensor(x):
-        yield prefix, x
-    elif isinstance(x, dict):
-        for k, v in x.items():
-            yield from _tensors(v, f"{prefix}/{k}")
-    elif isinstance(x, (list, tuple)):
-        for i, v in enumerate(x):
-            yield from _tensors(v, f"{prefix}/{i}")
-
-
-def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path):
+def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path, checkpoint_tensors):
     loc_cfg = LocoPolicyConfig(actor_hidden=[16], critic_hidden=[16], adaptation_hidden=[16])
     loc_path = str(tmp_path / "pi_loc.pt")
     torch.manual_seed(0)
@@ -54,7 +43,7 @@ def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path):
     assert Config().device == "cpu"
     a, b = run(tmp_path / "a"), run(tmp_path / "b", device="cpu")
     assert a["meta"]["iteration"] == 2 and "cuda" not in a["state"]
-    ta, tb = dict(_tensors(a["state"])), dict(_tensors(b["state"]))
+    ta, tb = dict(checkpoint_tensors(a["state"])), dict(checkpoint_tensors(b["state"]))
     assert ta.keys() == tb.keys()
     for k in ta:  # weights, optimiser state, RNGs: on the CPU and bit for bit
         assert ta[k].device.type == "cpu" and torch.equal(ta[k], tb[k]), k

@@ -360,18 +360,6 @@ def test_validation_scores_the_deployed_estimator_as_a_detector():
     assert off["recall_min"] == 0.0 and off["false_per_scene_max"] == 0.0
 
 
-def _tensors(x, prefix=""):
-    """(path, tensor) of every tensor in a checkpoint's nested dicts and lists."""
-    if torch.is_tensor(x):
-        yield prefix, x
-    elif isinstance(x, dict):
-        for k, v in x.items():
-            yield from _tensors(v, f"{prefix}/{k}")
-    elif isinstance(x, (list, tuple)):
-        for i, v in enumerate(x):
-            yield from _tensors(v, f"{prefix}/{i}")
-
-
 def _tiny_run(out, **kw):
     cfg = Config(output_dir=str(out), dataset_dir=FIXTURE, selection="all", val_fraction=0.3, orm=TINY, epochs=1,
                  batch_size=2, steps_per_epoch=2, val_batches=1, torch_threads=1, mirror_prob=0.5, **kw)
@@ -379,7 +367,7 @@ def _tiny_run(out, **kw):
     return cfg
 
 
-def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path):
+def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path, checkpoint_tensors):
     from probe.config import load_config
 
     plain, cpu = tmp_path / "plain.yaml", tmp_path / "cpu.yaml"
@@ -390,7 +378,7 @@ def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path):
     _tiny_run(tmp_path / "b", device="cpu")
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
-    ta, tb = dict(_tensors(a["state"])), dict(_tensors(b["state"]))
+    ta, tb = dict(checkpoint_tensors(a["state"])), dict(checkpoint_tensors(b["state"]))
     assert ta.keys() == tb.keys() and "cuda" not in a["state"]  # no CUDA generator state on the CPU
     for k in ta:
         assert ta[k].device.type == "cpu" and torch.equal(ta[k], tb[k]), k
@@ -398,13 +386,13 @@ def test_device_cpu_trains_the_weights_of_a_config_without_the_key(tmp_path):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_a_gpu_run_saves_cpu_tensors_and_resumes_on_the_cpu(tmp_path):
+def test_a_gpu_run_saves_cpu_tensors_and_resumes_on_the_cpu(tmp_path, checkpoint_tensors):
     cfg = _tiny_run(tmp_path / "run", device="cuda")
     ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)  # no map_location: as saved
     assert "cuda" in ck["state"]  # the CUDA generator, for a resume on the GPU
-    bad = [k for k, t in _tensors(ck["state"]) if t.device.type != "cpu"]
+    bad = [k for k, t in checkpoint_tensors(ck["state"]) if t.device.type != "cpu"]
     assert not bad, bad
-    assert all(t.device.type == "cpu" for _, t in _tensors(torch.load(tmp_path / "run" / "orm.pt", weights_only=False)))
+    assert all(t.device.type == "cpu" for _, t in checkpoint_tensors(torch.load(tmp_path / "run" / "orm.pt", weights_only=False)))
     cfg.device, cfg.resume, cfg.epochs = "cpu", True, 2
     main(cfg)
     after = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
