@@ -38,12 +38,10 @@ ray_address: null
 curation:
   enabled: true
   # Target shares of the contact modes (normalised). Equal shares would let the rarest mode set the
-  # size of the whole curated set: the policies almost never touch both static boxes of a Hard
-  # scene (multi_static, ~0.1 % of episodes), so it keeps about its natural share; no-contact
-  # episodes, the paper's most over-represented mode, are cut to 10 %. The rarest targeted mode sets
-  # the total (count / share): a collection with only a couple of multi_static episodes is capped
-  # at ~1000 per episode, so curate it with curation.targets.multi_static=0 (data/collect_cpu_seed1:
-  # 2 of 7984 episodes; 2002 kept with the target, 5779 without).
-  targets: {none: 0.1, direct_movable: 0.2, direct_static: 0.15, multi_static: 0.001,
+  # size of the whole curated set (count / share). The policies almost never touch both static
+  # boxes of a Hard scene (multi_static: 7 of these 30 K episodes): a 0.1 % target for them capped
+  # the curated set at 7007, so they are pruned (0). No-contact episodes, the paper's most
+  # over-represented mode, are cut to 10 %.
+  targets: {none: 0.1, direct_movable: 0.2, direct_static: 0.15, multi_static: 0.0,
             movable_indirect_static: 0.275, movable_direct_static: 0.275, other: 0.0}
 progress: true
