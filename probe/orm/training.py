@@ -164,6 +164,13 @@ def _manifest_hash(dirs: list[str]) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def _selection_hash(ds: TrajectoryDataset) -> str:
+    """SHA-256 (16 hex digits) of which trajectories ``ds`` holds (source dataset, episode)."""
+    episode = ds.meta.get("episode").numpy().astype(np.int64)
+    source = ds.meta.get("source").numpy().astype(np.int64) if "source" in ds.meta.keys() else np.zeros_like(episode)
+    return hashlib.sha256(np.stack([source, episode]).tobytes()).hexdigest()[:16]
+
+
 def make_lr_scheduler(optim: torch.optim.Optimizer, cfg: Config, total_steps: int):
     """The learning-rate schedule named by ``cfg.lr_schedule`` (see :class:`Config`)."""
     if cfg.lr_schedule == "plateau":
@@ -323,6 +330,11 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
             raise CheckpointError(f"{ckpt}: trained on the dataset with manifest hash {saved_data}, but "
                                   f"dataset_dir {cfg.dataset_dir!r} hashes {data_hash}; regenerate it with the "
                                   "collect config and seed the run names, or start a new output_dir")
+        saved_sel, sel_hash = ck["meta"].get("dataset_selection_sha256"), _selection_hash(ds)
+        if saved_sel is not None and saved_sel != sel_hash:
+            raise CheckpointError(f"{ckpt}: trained on another selection of {cfg.dataset_dir!r} (selection "
+                                  f"{cfg.selection!r} now picks other trajectories: a re-curation?); curate as the "
+                                  "run did, or start a new output_dir")
         orm.load_state_dict(ck["state"]["orm"])
         optim.load_state_dict(ck["state"]["optim"])  # moves the saved state to the parameters' device
         sched.load_state_dict(ck["state"]["sched"])
@@ -338,7 +350,8 @@ def train(cfg: Config, validate: Validator | None = None) -> None:
         print(f"resumed from {ckpt} after epoch {epoch}{where}")
     logger = CSVLogger(exp_name="log", log_dir=cfg.output_dir)
     manifest = {"recipe": "train_orm", "config": asdict(cfg), "git_commit": git_commit(), "seed": cfg.seed,
-                "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_dir": cfg.dataset_dir,
+                "dataset_manifest_sha256": _manifest_hash(dirs), "dataset_selection_sha256": _selection_hash(ds),
+                "dataset_dir": cfg.dataset_dir,
                 "n_train": len(train_ds), "n_val": len(val_ds)}
     if cfg.init_from:  # the starting weights by content: the path may be overwritten by a later ship
         manifest["init_from_sha256"] = file_sha256(cfg.init_from)

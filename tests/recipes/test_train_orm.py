@@ -341,6 +341,24 @@ def test_resume_on_a_different_dataset_is_refused(tmp_path):
         main(cfg)
 
 
+def test_resume_on_another_curation_is_refused(tmp_path):
+    import shutil
+    from probe.checkpoint import CheckpointError
+
+    data = tmp_path / "data"
+    shutil.copytree(FIXTURE, data)
+    out = str(tmp_path / "orm")
+    cfg = Config(output_dir=out, dataset_dir=str(data), selection="curated", val_fraction=0.3, orm=TINY, epochs=1,
+                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1)
+    main(cfg)
+    curation = json.load(open(data / "curation.json"))
+    curation["episodes"] = curation["episodes"][:-1]  # re-curated with other targets
+    json.dump(curation, open(data / "curation.json", "w"))
+    cfg.resume, cfg.epochs = True, 2
+    with pytest.raises(CheckpointError, match="another selection"):
+        main(cfg)
+
+
 def test_validation_scores_the_deployed_estimator_as_a_detector():
     ds = TrajectoryDataset(FIXTURE)
     batches = list(ds.batches(3))
