@@ -323,39 +323,32 @@ def test_checkpoint_every_steps_must_not_be_negative(tmp_path):
         main(cfg)
 
 
-def test_resume_on_a_different_dataset_is_refused(tmp_path):
-    import shutil
-    from probe.checkpoint import CheckpointError
-
-    data = tmp_path / "data"
-    shutil.copytree(FIXTURE, data)
-    out = str(tmp_path / "orm")
-    cfg = Config(output_dir=out, dataset_dir=str(data), selection="all", val_fraction=0.3, orm=TINY, epochs=1,
-                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1)
-    main(cfg)
+def _more_frames(data):  # a regeneration that came out different
     manifest = json.load(open(data / "manifest.json"))
-    manifest["totals"]["frames"] += 1  # a regeneration that came out different
+    manifest["totals"]["frames"] += 1
     json.dump(manifest, open(data / "manifest.json", "w"))
-    cfg.resume, cfg.epochs = True, 2
-    with pytest.raises(CheckpointError, match="manifest hash"):
-        main(cfg)
 
 
-def test_resume_on_another_curation_is_refused(tmp_path):
+def _one_episode_less(data):  # re-curated with other targets
+    curation = json.load(open(data / "curation.json"))
+    curation["episodes"] = curation["episodes"][:-1]
+    json.dump(curation, open(data / "curation.json", "w"))
+
+
+@pytest.mark.parametrize("selection, change, message", [("all", _more_frames, "manifest hash"),
+                                                        ("curated", _one_episode_less, "another selection")])
+def test_resume_on_other_data_is_refused(tmp_path, selection, change, message):
     import shutil
     from probe.checkpoint import CheckpointError
 
     data = tmp_path / "data"
     shutil.copytree(FIXTURE, data)
-    out = str(tmp_path / "orm")
-    cfg = Config(output_dir=out, dataset_dir=str(data), selection="curated", val_fraction=0.3, orm=TINY, epochs=1,
-                 batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1)
+    cfg = Config(output_dir=str(tmp_path / "orm"), dataset_dir=str(data), selection=selection, val_fraction=0.3,
+                 orm=TINY, epochs=1, batch_size=2, steps_per_epoch=1, val_batches=1, torch_threads=1)
     main(cfg)
-    curation = json.load(open(data / "curation.json"))
-    curation["episodes"] = curation["episodes"][:-1]  # re-curated with other targets
-    json.dump(curation, open(data / "curation.json", "w"))
+    change(data)
     cfg.resume, cfg.epochs = True, 2
-    with pytest.raises(CheckpointError, match="another selection"):
+    with pytest.raises(CheckpointError, match=message):
         main(cfg)
 
 
