@@ -285,8 +285,9 @@ def build_hierarchy(env_cfg: "EnvConfig", seed: int, *, loc_checkpoint: str | No
         loc_checkpoint: π_loc's checkpoint; None runs the scripted stand-in instead: the open-loop
             trot (:class:`~probe.policies.gait.TrotGait`) under
             :class:`~probe.policies.controller.ForwardCommand` at ``scripted_speed`` (m/s).
-        nav_checkpoints: π_nav checkpoints, run round robin by ``td["policy_index"]`` (one: its actor).
-            They must share one history (steps, stride): the env keeps a single history transform.
+        nav_checkpoints: blind π_nav checkpoints, run round robin by ``td["policy_index"]`` (one: its
+            actor). They must share one history (steps, stride): the env keeps a single history
+            transform. A sighted oracle's is refused (``eval_navigation`` passes it as ``nav_policy``).
         nav_policy: instead of checkpoints, a π_nav in training: a ``NavPolicy``, or a function
             ``n_slots -> NavPolicy`` called once the env exists (the recipe creates its policy after
             π_loc, so its initial weights come from the same point of the torch RNG as always).
@@ -294,7 +295,7 @@ def build_hierarchy(env_cfg: "EnvConfig", seed: int, *, loc_checkpoint: str | No
     Raises:
         ValueError: π_loc's action scale differs from the env's, π_nav histories differ, or the
             arguments combine π_nav with the scripted trot or checkpoints with ``nav_policy``.
-        probe.checkpoint.CheckpointError: a missing or mismatched checkpoint.
+        probe.checkpoint.CheckpointError: a missing or mismatched checkpoint, or a sighted oracle π_nav.
     """
     from probe.envs.factory import build_env
     from probe.policies.controller import ForwardCommand, RoundRobinNavigator
@@ -321,6 +322,13 @@ def build_hierarchy(env_cfg: "EnvConfig", seed: int, *, loc_checkpoint: str | No
                          f"env.action_scale is {env_cfg.action_scale}")
     navs = [load_navigation_policy(p)[0] for p in nav_checkpoints]
     for path, nav in zip(nav_checkpoints, navs):
+        if nav.config.privileged_actor:
+            # The oracle reads the boxes' ground truth: a reference row of eval_navigation (which
+            # passes it as nav_policy), never the robot of Table I, the demo or the viewer.
+            from probe.checkpoint import CheckpointError
+
+            raise CheckpointError(f"{path}: a sighted oracle π_nav (policy.privileged_actor), a benchmark "
+                                  "reference only; the hierarchy runs blind π_nav checkpoints")
         ref = navs[0].config
         if (nav.config.history_steps, nav.config.stride) != (ref.history_steps, ref.stride):
             raise ValueError(f"{path}: π_nav history ({nav.config.history_steps} steps, stride {nav.config.stride}) "

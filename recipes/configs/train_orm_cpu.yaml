@@ -33,14 +33,14 @@ mirror_prob: 0.5
 shift_x: 0.3
 sensor_realism: {}
 sensor_realism_prob: 0.5
-epochs: 7  # ~35 min each on 2 cores (2421 steps of 8 and the validation)
+epochs: 5  # ~28 min each on 2 quiet cores (2421 steps of 8 and the validation)
 batch_size: 8
 max_len: 1500
 lr: 0.0003
 lr_schedule: cosine
 lr_min: 0.00001
 lr_warmup_steps: 200
-max_wall_minutes: 245.0  # with the collection (~1.7 h) within the 6 h of the 2 cores
+max_wall_minutes: 180.0  # with the collection (~1.7 h) within the 6 h of the 2 cores
 torch_threads: 2
 resume: false  # resume=true continues a killed run (the pipeline sets it itself)
 checkpoint_every_steps: 200

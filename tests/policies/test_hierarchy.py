@@ -171,6 +171,12 @@ def test_build_hierarchy_refuses_mismatches(tmp_path):
                         nav_policy=NavPolicy(NavPolicyConfig(), n_slots=3))
     with pytest.raises(ValueError, match="needs π_loc"):
         build_hierarchy(_env_cfg(), 0, loc_checkpoint=None, nav_checkpoints=paths[:1])
+    # Table I, the demo and the viewer build through here: the sighted oracle is a reference only.
+    from probe.checkpoint import CheckpointError
+
+    oracle = _nav_ckpt(tmp_path, "oracle", privileged_actor=True)
+    with pytest.raises(CheckpointError, match=r"^\S*oracle\.pt: a sighted oracle π_nav \(policy\.privileged_actor\)"):
+        build_hierarchy(_env_cfg(), 0, loc_checkpoint=loc, nav_checkpoints=[paths[0], oracle])
 
 
 def _rollout(h, steps, generic=False):
