@@ -49,7 +49,7 @@ from probe.eval.figures import EpisodeRecord
 from probe.eval.metrics import BOX_FIELDS
 from probe.eval.rollout import Episode, Scene, run_rollouts
 from probe.eval.scoring import CATEGORY, score_episode
-from probe.eval.tables import TABLE_ROWS, metrics_table, summarise, table_markdown, write_tables
+from probe.eval.tables import TABLE_ROWS, metrics_table, paired_deltas, paired_markdown, summarise, table_markdown, write_tables
 from probe.orm.reconstructor import DeployOverrides, Reconstructor
 from probe.seeding import derive_seeds, mix
 
@@ -698,7 +698,8 @@ def _accuracy(records: list[dict]) -> dict[str, float | None]:
 def summarise_result(result: BenchmarkResult, main: str | None = None) -> dict:
     """metrics.json content: ``table`` (the main estimator's Table I rows, keys
     :data:`~probe.eval.tables.TABLE_KEYS`), ``table_ci`` (with ``<metric>_ci`` 95 % half-widths),
-    ``baseline_table``, ``detection`` (the main estimator as a detector, Table I's layout,
+    ``baseline_table``, ``paired`` (each other ORM's name → the main one minus it per row, paired on
+    the same obstacles: :func:`probe.eval.tables.paired_deltas`), ``detection`` (the main estimator as a detector, Table I's layout,
     :func:`probe.eval.detection.summarise_detection`), per-estimator tables / detection /
     static-call accuracy / unassigned counts, episode statistics per difficulty and timing."""
     main = main or result.estimators[0]
@@ -722,6 +723,11 @@ def summarise_result(result: BenchmarkResult, main: str | None = None) -> dict:
            "detection": per[main]["detection"]}
     if "baseline" in per and main != "baseline":
         out["baseline_table"] = per["baseline"]["table"]
+    # Every other ORM (compare_orms) against the main one on the same obstacles: whether a
+    # checkpoint beats another is a paired question.
+    others = [n for n in result.estimators if n not in (main, "baseline")]
+    if others:
+        out["paired"] = {n: paired_deltas(result.records[main], result.records[n]) for n in others}
     out.update(estimators=per, episodes=episodes,
                timing={"per_difficulty": result.timing, "wall_s": total_wall,
                        "s_per_scene": total_wall / max(1, total_scenes)})
@@ -738,7 +744,7 @@ def _detection(result: BenchmarkResult, name: str) -> list[dict]:
 
 def write_result(result: BenchmarkResult, output_dir: str | Path, *, main: str | None = None,
                  extra: Mapping | None = None) -> dict:
-    """Writes ``metrics.json``, ``table.md`` (every estimator), ``table.csv`` (main) and
+    """Writes ``metrics.json``, ``table.md`` (every estimator, then the paired differences), ``table.csv`` (main) and
     ``table_<name>.md/.csv`` per estimator, ``detection.md`` (every estimator as a detector),
     ``records.jsonl`` and ``scenes.jsonl``; returns the metrics dict. ``extra`` is merged into metrics.json (config, seeds)."""
     out = Path(output_dir)
@@ -754,6 +760,9 @@ def write_result(result: BenchmarkResult, output_dir: str | Path, *, main: str |
         if name == main:
             write_tables(summary, csv_path=out / "table.csv")
         sections.append(f"## {_TITLES.get(name, name)}\n\n{table_markdown(summary)}")
+    for name, rows in metrics.get("paired", {}).items():
+        sections.append(f"## {_TITLES.get(main, main)} − {name}, paired\n\n"
+                        f"{paired_markdown(rows, _TITLES.get(main, main), name)}")
     (out / "table.md").write_text("\n".join(sections), encoding="utf-8")
     (out / "detection.md").write_text("\n".join(
         detection_markdown(metrics["estimators"][name]["detection"], title=_TITLES.get(name, name))

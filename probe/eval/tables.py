@@ -50,6 +50,9 @@ __all__ = [
     "table_markdown",
     "table_csv",
     "write_tables",
+    "PAIR_KEYS",
+    "paired_deltas",
+    "paired_markdown",
 ]
 
 CATEGORIES = ("Easy", "Medium", "Hard")
@@ -300,6 +303,71 @@ def summarise(records: Iterable[Mapping], *, confidence: float = 0.95, ci: str =
         paper = PAPER_TABLE_I.get(row, dict.fromkeys(METRIC_NAMES))
         out.append(RowSummary(row[0], row[1], len(recs), mean, half, dict(paper), confidence))
     return out
+
+
+#: The fields that name one obstacle of one benchmark scene: records of two estimators with the
+#: same values describe the same obstacle on the same rollout.
+PAIR_KEYS = ("difficulty", "scene", "obstacle")
+
+
+def paired_deltas(records: Iterable[Mapping], reference: Iterable[Mapping], *, confidence: float = 0.95,
+                  keys: tuple[str, ...] = PAIR_KEYS) -> list[dict]:
+    """Per Table I row, the paired difference ``records − reference`` on the obstacles both score.
+
+    Two estimators scored on the same rollouts see the same obstacles, so their difference per
+    obstacle removes the scenes' spread: its mean's CI is the one that says whether one estimator
+    beats the other on a row (the rows' own CIs overlap long before that). Obstacles are matched
+    on ``keys``; each row holds ``category``, ``type``, ``n`` (pairs), ``<metric>`` (mean
+    difference; IoU up is better, the errors down) and ``<metric>_ci`` (half-width, Student t),
+    θ left out for static rows as in :func:`summarise`.
+    """
+    def index(recs, what):
+        out = {}
+        for i, r in enumerate(recs):
+            missing = set(keys) - r.keys()
+            if missing:
+                raise ValueError(f"{what}[{i}] lacks keys {sorted(missing)} to pair on")
+            out[tuple(r[k] for k in keys)] = r
+        return out
+
+    ours, ref = index(list(records), "records"), index(list(reference), "reference")
+    groups: dict[tuple, list[tuple[Mapping, Mapping]]] = {row: [] for row in TABLE_ROWS}
+    for key in ours.keys() & ref.keys():
+        a, b = ours[key], ref[key]
+        if (a["category"], a["type"]) != (b["category"], b["type"]):
+            raise ValueError(f"obstacle {dict(zip(keys, key))} is {a['category']} {a['type']} in records but "
+                             f"{b['category']} {b['type']} in reference: not the same rollouts")
+        groups.setdefault((a["category"], a["type"]), []).append((a, b))
+    rows = []
+    for row in sorted(groups, key=_row_order):
+        pairs = groups[row]
+        out = {"category": row[0], "type": row[1], "n": len(pairs)}
+        for m in METRIC_NAMES:
+            if m == "theta" and row[1] != "Movable":
+                out[m] = out[f"{m}_ci"] = None
+                continue
+            d = [np.nan if a.get(m) is None or b.get(m) is None else float(a[m]) - float(b[m]) for a, b in pairs]
+            mean, half, _ = mean_ci(d, confidence)
+            out[m], out[f"{m}_ci"] = _num(mean), _num(half)
+        rows.append(out)
+    return rows
+
+
+def paired_markdown(rows: Iterable[Mapping], name: str, reference: str, *, digits: int = 3) -> str:
+    """A markdown table of :func:`paired_deltas`' rows: "Δ ± CI half-width" per metric."""
+    head = "| Category | Type | ΔIoU ↑ | Δx ↓ | Δy ↓ | Δθ ↓ | ΔShape ↓ | n |"
+    lines = [f"{name} − {reference}, paired on the same obstacles: mean difference ± 95 % CI half-width.",
+             "", head, "|" + "---|" * 8]
+    last = None
+    for r in rows:
+        cat = r["category"] if r["category"] != last else ""
+        last = r["category"]
+        cells = []
+        for m in METRIC_NAMES:
+            v, h = r[m], r[f"{m}_ci"]
+            cells.append("–" if v is None else (f"{v:+.{digits}f}" if h is None else f"{v:+.{digits}f} ± {h:.{digits}f}"))
+        lines.append(f"| {cat} | {r['type']} | " + " | ".join(cells) + f" | {r['n']} |")
+    return "\n".join(lines) + "\n"
 
 
 def _num(v) -> float | None:

@@ -327,6 +327,12 @@ def test_compare_orms_score_on_the_same_rollouts(tmp_path):
                for k in ("orm", "again")}
     assert by_name["orm"] and by_name["orm"] == by_name["again"]
     assert (out / "table_again.md").is_file()
+    # The same answers paired obstacle by obstacle: every difference is exactly zero.
+    paired = {(r["category"], r["type"]): r for r in metrics["paired"]["again"]}
+    scored = [r for r in paired.values() if r["n"]]
+    assert scored and sum(r["n"] for r in scored) == len(by_name["orm"])
+    assert all(r["iou"] == 0.0 for r in scored)
+    assert "## ORM − again, paired" in (out / "table.md").read_text()
     # Mirror averaging (a deploy setting, overridden for every ORM) changes the answers but not the
     # rollouts: the same obstacles are scored.
     mirrored = eval_benchmark.Config(**{**dataclasses.asdict(cfg), "output_dir": str(tmp_path / "mir"),

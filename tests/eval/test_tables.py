@@ -177,3 +177,36 @@ def test_scene_row_labels_by_box_count_and_x():
         ["", "", ""]]
     with pytest.raises(ValueError, match=r"\(B, N\)"):
         scene_row_labels(present, static, x[:3])
+
+
+def _rec(scene, iou, type_="Movable", category="Easy", difficulty="easy", obstacle=0):
+    return {"category": category, "type": type_, "difficulty": difficulty, "scene": scene, "obstacle": obstacle,
+            "iou": iou, "x": 0.1, "y": 0.2, "theta": 0.3, "shape": 0.05}
+
+
+def test_paired_deltas_by_hand():
+    from probe.eval.tables import paired_deltas, paired_markdown
+
+    ours = [_rec(0, 0.5), _rec(1, 0.6), _rec(2, 0.4), _rec(3, 0.9),  # scene 3: only ours scores it
+            _rec(0, 0.7, "Static", obstacle=1)]
+    ref = [_rec(2, 0.4), _rec(0, 0.3), _rec(1, 0.5), _rec(0, 0.6, "Static", obstacle=1)]
+    rows = {(r["category"], r["type"]): r for r in paired_deltas(ours, ref)}
+    em = rows[("Easy", "Movable")]
+    # Differences 0.2, 0.1, 0.0: mean 0.1, s = 0.1, t(0.975, 2) = 4.3027 → 4.3027 · 0.1 / √3.
+    assert em["n"] == 3 and em["iou"] == pytest.approx(0.1)
+    assert em["iou_ci"] == pytest.approx(4.302653 * 0.1 / math.sqrt(3), rel=1e-5)
+    assert em["x"] == pytest.approx(0.0) and em["x_ci"] == pytest.approx(0.0)
+    es = rows[("Easy", "Static")]
+    assert es["n"] == 1 and es["iou"] == pytest.approx(0.1) and es["iou_ci"] is None and es["theta"] is None
+    assert rows[("Hard", "Static 2")]["n"] == 0 and rows[("Hard", "Static 2")]["iou"] is None
+    md = paired_markdown(paired_deltas(ours, ref), "ORM", "stage11")
+    assert "| Easy | Movable | +0.100 ± 0.248 |" in md and "ORM − stage11" in md
+
+
+def test_paired_deltas_refuse_other_rollouts():
+    from probe.eval.tables import paired_deltas
+
+    with pytest.raises(ValueError, match="Easy Movable in records but Easy Static in reference"):
+        paired_deltas([_rec(0, 0.5)], [_rec(0, 0.5, "Static")])
+    with pytest.raises(ValueError, match=r"reference\[0\] lacks keys \['scene'\]"):
+        paired_deltas([_rec(0, 0.5)], [{"category": "Easy", "type": "Movable", "difficulty": "easy", "obstacle": 0}])
