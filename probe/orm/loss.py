@@ -252,11 +252,15 @@ class ORMLoss(LossModule):
             "loss_size": window_sum(size_sq).mean(),
         }
         if self.alpha_iou > 0:
-            # Labels outside the window are zeroed here (size 0: an empty box), so the IoU there
-            # is a finite 0 and where() passes no gradient through it.
+            # Only the window's steps enter window_sum, so the IoU (a polygon clipping per box
+            # pair, the loss's costliest term) is computed at those alone, a few % of the
+            # (..., T, N) grid, and scattered back into zeros: the same loss and gradients. The
+            # labels inside the window are finite.
             pred_pose, pred_size = denormalize_targets(pose_norm, size_norm, self.config, wrap=False)
-            iou = rotated_box_iou(torch.cat([pred_pose, pred_size], -1),
-                                  torch.cat([torch.where(win_f, pose, 0.0), torch.where(win_f, size, 0.0)], -1).to(pred_pose.dtype))
+            at = win.nonzero(as_tuple=True)
+            iou_win = rotated_box_iou(torch.cat([pred_pose, pred_size], -1)[at],
+                                      torch.cat([pose, size], -1)[at].to(pred_pose.dtype))
+            iou = pred_pose.new_zeros(win.shape).index_put(at, iou_win)
             out["loss_iou"] = self.alpha_iou * window_sum(1.0 - iou).mean()
         out["n_touched"] = (n_win > 0).sum(-1).to(pose_norm.dtype).mean().detach()
         return TensorDict(out, batch_size=[])

@@ -234,3 +234,42 @@ def test_iou_term_by_hand():
 def test_iou_term_refusals():
     with pytest.raises(ValueError, match="alpha_iou must be >= 0"):
         ORMLoss(alpha_iou=-1.0)
+
+
+def test_iou_term_on_the_window_equals_the_full_grid():
+    # The IoU is computed at the window's steps only; the loss and its gradients are those of the
+    # IoU over every (t, slot), masked by the window (the term's definition).
+    from probe.orm.box_iou import rotated_box_iou
+    from probe.orm.loss import denormalize_targets
+
+    g = torch.Generator().manual_seed(0)
+    B, T, N = 2, 40, 3
+    contact = torch.zeros(B, T, N, dtype=torch.bool)
+    contact[0, 5:20, 0], contact[0, 25:40, 1], contact[1, 0:12, 2] = True, True, True
+    pose = torch.where(contact[..., None], torch.rand(B, T, N, 3, generator=g), float("nan"))
+    size = torch.where(contact[..., None], 0.3 + 0.5 * torch.rand(B, T, N, 2, generator=g), float("nan"))
+    pose_norm = (0.5 * torch.randn(B, T, N, 3, generator=g)).requires_grad_()
+    size_norm = (0.5 * torch.randn(B, T, N, 2, generator=g)).requires_grad_()
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[1, 30:] = False
+    td = TensorDict({"mask": mask,
+                     "obstacles": {"contact": contact, "static": torch.zeros(B, T, N, dtype=torch.bool), "pose": pose,
+                                   "size": size},
+                     "orm": {"contact_logit": torch.zeros(B, T, N), "static_logit": torch.zeros(B, T, N),
+                             "pose_norm": pose_norm, "size_norm": size_norm}}, [B, T])
+    loss_fn = ORMLoss(alpha_iou=2.0)
+    got = loss_fn(td)["loss_iou"]
+    got.backward()
+    grads = pose_norm.grad.clone(), size_norm.grad.clone()
+    pose_norm.grad, size_norm.grad = None, None
+    # The reference: the IoU on the whole grid, labels zeroed outside the window, masked sum.
+    win = contact & mask[..., None]
+    pp, ps = denormalize_targets(pose_norm, size_norm, loss_fn.config, wrap=False)
+    iou = rotated_box_iou(torch.cat([pp, ps], -1),
+                          torch.cat([torch.where(win[..., None], pose, 0.0), torch.where(win[..., None], size, 0.0)], -1))
+    per_slot = torch.where(win, 1.0 - iou, 0.0).sum(1) / win.sum(1).clamp_min(1)
+    want = 2.0 * per_slot.sum(-1).mean()
+    want.backward()
+    assert got.item() == pytest.approx(want.item(), rel=1e-6)
+    assert torch.allclose(grads[0], pose_norm.grad, atol=1e-7) and torch.allclose(grads[1], size_norm.grad, atol=1e-7)
+    assert grads[0][1, 30:].abs().sum() == 0  # padding gets no gradient
