@@ -398,7 +398,9 @@ def _run_ray(tasks: Sequence[WorkerTask], bar, address: str | None) -> list[dict
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(num_cpus=len(tasks), include_dashboard=False, log_to_driver=False)
+            # "local": a new cluster of these tasks' CPUs, as documented for ray_address null.
+            # Without it Ray joins whatever RAY_ADDRESS or the last `ray start` on this machine names.
+            ray.init(address="local", num_cpus=len(tasks), include_dashboard=False, log_to_driver=False)
         started = True
     try:
         # The queue actor must not hold a CPU, or it would keep a worker task from being scheduled.

@@ -166,8 +166,11 @@ def test_resume_after_sigkill(tmp_path):
 
 
 @pytest.mark.slow  # 18 s on 2 busy cores, 34 s on busier ones (Ray's start-up): run with -m slow
-def test_ray_backend_on_a_local_cluster(tmp_path):
+def test_ray_backend_on_a_local_cluster(tmp_path, monkeypatch):
     pytest.importorskip("ray")
+    # ray_address null starts a cluster of its own: a RAY_ADDRESS in the environment (here one
+    # where nothing listens) is not joined.
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
     out = tmp_path / "ds"
     summary = collect(_spec(out, backend="ray", workers=2, n_trajectories=4, env=dataclasses.replace(
         _spec(out).env, num_envs=2, time_limit=1.0)))
