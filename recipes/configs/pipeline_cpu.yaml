@@ -4,7 +4,7 @@
 # dataset from them, the ORM (shipped by train_orm), Table I and the demo's figures. Each stage is one
 # shipped _cpu config; the overrides below only wire each stage's inputs to the outputs before it.
 # Budgets are the configs': π_loc ≤ 85 min, each π_nav 90 min, the dataset 30 K trajectories (~1.7 h
-# at 18.5k/h), the ORM ≤ 180 min, Table I about 20 min; rerun the same command after a kill.
+# at 18.5k/h), the ORM ≤ 225 min, Table I about 20 min; rerun the same command after a kill.
 # It ships into probe/checkpoints (pass checkpoint_dir=outputs/pipeline_cpu/checkpoints to leave the
 # package's checkpoints alone).
 output_dir: outputs/pipeline_cpu

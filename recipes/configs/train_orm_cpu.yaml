@@ -40,7 +40,7 @@ lr: 0.0003
 lr_schedule: cosine
 lr_min: 0.00001
 lr_warmup_steps: 200
-max_wall_minutes: 180.0  # with the collection (~1.7 h) within the 6 h of the 2 cores
+max_wall_minutes: 225.0  # with the collection (~1.7-2.2 h) within the 6 h of the 2 cores
 torch_threads: 2
 resume: false  # resume=true continues a killed run (the pipeline sets it itself)
 checkpoint_every_steps: 200
