@@ -25,7 +25,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from probe.checkpoint import CheckpointError
 from probe.policies.hierarchy import COMMAND_LIMIT, NAV_OBS_DIM, nav_observation
 from probe.policies.locomotion import _Q0, PROPRIO_DIM, LocoPolicy, load_locomotion_policy, loc_observation
 from probe.policies.navigation import NavPolicy, load_navigation_policy
@@ -174,8 +173,5 @@ def make_hierarchy_controller(checkpoint: str | None, env=None, loc_checkpoint: 
     if env is not None and getattr(env, "action_scale", loc.config.action_scale) != loc.config.action_scale:
         raise ValueError(f"{loc_checkpoint}: π_loc action_scale {loc.config.action_scale} differs from the env's "
                          f"{env.action_scale}")
-    nav, _ = load_navigation_policy(checkpoint)
-    if nav.config.privileged_actor:  # a CheckpointError: collection reports it in one line
-        raise CheckpointError(f"{checkpoint}: a sighted oracle π_nav (policy.privileged_actor), a benchmark "
-                              "reference only; collection runs blind π_nav checkpoints")
+    nav, _ = load_navigation_policy(checkpoint, blind_for="collection")  # an oracle: one line, a CheckpointError
     return HierarchyController(loc, nav, deterministic=deterministic)

@@ -320,15 +320,10 @@ def build_hierarchy(env_cfg: "EnvConfig", seed: int, *, loc_checkpoint: str | No
     if loc.config.action_scale != env_cfg.action_scale:
         raise ValueError(f"{loc_checkpoint}: π_loc was trained with action_scale {loc.config.action_scale}, "
                          f"env.action_scale is {env_cfg.action_scale}")
-    navs = [load_navigation_policy(p)[0] for p in nav_checkpoints]
+    # The oracle reads the boxes' ground truth: a reference row of eval_navigation (which passes it
+    # as nav_policy), never the robot of Table I, the demo or the viewer.
+    navs = [load_navigation_policy(p, blind_for="the hierarchy")[0] for p in nav_checkpoints]
     for path, nav in zip(nav_checkpoints, navs):
-        if nav.config.privileged_actor:
-            # The oracle reads the boxes' ground truth: a reference row of eval_navigation (which
-            # passes it as nav_policy), never the robot of Table I, the demo or the viewer.
-            from probe.checkpoint import CheckpointError
-
-            raise CheckpointError(f"{path}: a sighted oracle π_nav (policy.privileged_actor), a benchmark "
-                                  "reference only; the hierarchy runs blind π_nav checkpoints")
         ref = navs[0].config
         if (nav.config.history_steps, nav.config.stride) != (ref.history_steps, ref.stride):
             raise ValueError(f"{path}: π_nav history ({nav.config.history_steps} steps, stride {nav.config.stride}) "

@@ -213,9 +213,10 @@ class DeployedNav(TensorDictModuleBase):
         return td
 
 
-def load_navigation_policy(path: str) -> tuple[NavPolicy, dict]:
+def load_navigation_policy(path: str, *, blind_for: str | None = None) -> tuple[NavPolicy, dict]:
     """Loads a shipped (``navigation``) or training (``navigation_train``) π_nav checkpoint, blind or
-    the sighted oracle (``policy.config.privileged_actor``: the callers that must run blind refuse it)."""
+    the sighted oracle (``policy.config.privileged_actor``). ``blind_for`` names a caller that must
+    run blind (e.g. "collection"): then an oracle is refused with a CheckpointError naming the file."""
     from probe.checkpoint import CheckpointError, load_checkpoint
 
     try:
@@ -231,5 +232,8 @@ def load_navigation_policy(path: str) -> tuple[NavPolicy, dict]:
         policy.load_state_dict(ck["state"]["policy"])
     except (TypeError, RuntimeError) as e:
         raise CheckpointError(f"{path}: weights or config do not match NavPolicy ({e})") from None
+    if blind_for and policy.config.privileged_actor:
+        raise CheckpointError(f"{path}: a sighted oracle π_nav (policy.privileged_actor), a benchmark "
+                              f"reference only; {blind_for} runs blind π_nav checkpoints")
     policy.eval()
     return policy, ck.get("meta", {})
