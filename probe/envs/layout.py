@@ -48,6 +48,9 @@ def _cross(a, b):
     return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
+_DOWN = np.array([0.0, 0.0, -1.0])
+
+
 def projected_gravity(q: np.ndarray) -> np.ndarray:
     """Unit gravity direction in the body frame, (..., 3); (0, 0, -1) when upright."""
     g = np.zeros(q.shape[:-1] + (3,))
@@ -200,10 +203,12 @@ class SceneLayout:
         # Free-joint qvel: linear velocity in the world frame, angular velocity in the body frame.
         lin_w = qvel[:, self.root_qvel[:3]]
         ang_b = qvel[:, self.root_qvel[3:6]]
-        lin_b = rotate_world_to_body(quat, lin_w)
+        # The velocity and gravity rotated into the trunk frame in one call (the same arithmetic
+        # per element as two: this runs at every control step).
+        down = np.broadcast_to(_DOWN, lin_w.shape)
+        lin_b, gz = np.moveaxis(rotate_world_to_body(quat[:, None], np.stack([lin_w, down], 1)), 1, 0)
         yaw = quat_to_yaw(quat)
         # World yaw rate: z component of the body angular velocity rotated to the world.
-        gz = projected_gravity(quat)
         yaw_rate = -(gz * ang_b).sum(-1)
         out = {
             "base_pos": pos,
@@ -221,11 +226,12 @@ class SceneLayout:
         b = qpos.shape[0]
         box_pose = np.zeros((b, self.n_slots, 3))
         box_h = np.zeros((b, self.n_slots))
-        for k in range(self.n_slots):
-            if not self.box_static[k]:
-                box_pose[:, k, :2] = qpos[:, self.box_qpos[k, :2]]
-                box_pose[:, k, 2] = quat_to_yaw(qpos[:, self.box_qpos[k, 3:7]])
-                box_h[:, k] = qpos[:, self.box_qpos[k, 2]]
+        movable = ~self.box_static
+        if movable.any():
+            addr = self.box_qpos[movable]  # (m, 7)
+            box_pose[:, movable, :2] = qpos[:, addr[:, :2]]
+            box_pose[:, movable, 2] = quat_to_yaw(qpos[:, addr[:, 3:7]])
+            box_h[:, movable] = qpos[:, addr[:, 2]]
         out["box_pose"] = box_pose  # static boxes are filled in by the caller from the scene
         out["box_height"] = box_h
         out["robot_box_force"] = sensordata[:, self.robot_box_force]

@@ -238,33 +238,33 @@ class ProbeEnv(EnvBase):
         self._reset_bookkeeping(mask)
         read = self.sim.read()
         zeros = np.zeros(self.num_envs, bool)
-        out = self._observation(read, np.zeros_like(self.tracker.ever), zeros, zeros)
-        out.set("reward_terms", self._terms_td({k: np.zeros(self.num_envs) for k in self._term_names}))
-        out.update(self._done(zeros, zeros))
-        return out
+        return self._observation(read, np.zeros_like(self.tracker.ever), zeros, zeros,
+                                 terms={k: np.zeros(self.num_envs) for k in self._term_names},
+                                 terminated=zeros, truncated=zeros)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict["action"].detach().cpu().numpy().astype(np.float64)
+        # The per-scene arrays are updated in place: EnvBase is an nn.Module, and rebinding an
+        # attribute goes through two __setattr__ layers, which at B = 1 cost as much as the rewards.
+        action = tensordict.get("action").detach().cpu().numpy()
         if not self._is_loco and "command" in tensordict.keys():
-            self.command = np.clip(tensordict["command"].detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
-        self.prev_action, self.action = self.action, action
-        self.prev_joint_vel = self.sim.qvel[:, self.sim.layout.joint_qvel].copy()
-        ctrl = DEFAULT_JOINT_POS + self._scale * action
-        blown = self.sim.step(ctrl)
+            self.command[:] = np.clip(tensordict.get("command").detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
+        self.prev_action[:] = self.action
+        self.action[:] = action
+        self.prev_joint_vel[:] = self.sim.qvel[:, self.sim.layout.joint_qvel]
+        blown = self.sim.step(DEFAULT_JOINT_POS + self._scale * self.action)
         if blown.any():
             self.blowup_count += int(blown.sum())
-        self.elapsed += self.dt
-        self.episode_step += 1
-        self.phase = (self.phase + self.gait_frequency * self.dt) % 1.0
+        np.add(self.elapsed, self.dt, out=self.elapsed)
+        np.add(self.episode_step, 1, out=self.episode_step)
+        self.phase[:] = (self.phase + self.gait_frequency * self.dt) % 1.0
         self._push()
         read = self.sim.read()
-        box_pose_prev = self.prev_box_pose
         if self.n_slots:
             touched = self.tracker.update(read["robot_box_force"], read["box_box_force"], read["box_pose"][..., :2],
-                                          box_pose_prev[..., :2], self.sim.start_box_xy, self.sim.present,
+                                          self.prev_box_pose[..., :2], self.sim.start_box_xy, self.sim.present,
                                           self.sim.static)
-            self.prev_box_pose = read["box_pose"]
+            self.prev_box_pose[:] = read["box_pose"]
         else:
             touched = np.zeros((self.num_envs, 0), bool)
         reached, timed_out, fallen = self._status(read)
@@ -275,11 +275,8 @@ class ProbeEnv(EnvBase):
         reward, terms = compute_rewards(self.task.reward_terms, self.task.reward_scales, inputs)
         if self._is_loco:
             self._resample_commands()
-        out = self._observation(read, touched, reached, blown)
-        out.set("reward", torch.from_numpy(reward.astype(np.float32)).unsqueeze(-1))
-        out.set("reward_terms", self._terms_td(terms))
-        out.update(self._done(reached | fallen, timed_out | blown))
-        return out
+        return self._observation(read, touched, reached, blown, reward=reward, terms=terms,
+                                 terminated=reached | fallen, truncated=timed_out | blown)
 
     def _status(self, read):
         fallen = fell(read)
@@ -311,10 +308,13 @@ class ProbeEnv(EnvBase):
             self.command[i] = self.task.sample_command(self.random_states[i])
 
     # ------------------------------------------------------------------ output
-    def _observation(self, read, touched, success, blown) -> TensorDict:
+    def _observation(self, read, touched, success, blown, *, terms, terminated, truncated,
+                     reward=None) -> TensorDict:
+        """The output of a reset (``reward`` None) or a step: one float32 conversion for every float
+        key and one bool tensor for every flag, the keys being views into them, and one TensorDict."""
         b, s = self.num_envs, self.n_slots
         angle = 2 * np.pi * (self.phase[:, None] + TROT_OFFSETS)
-        floats = (
+        floats = [
             ("gravity", read["gravity"]), ("joint_pos", read["joint_pos"]), ("joint_vel", read["joint_vel"]),
             ("joint_torque", read["joint_torque"]), ("prev_action", self.action), ("command", self.command),
             ("clock", np.concatenate([np.sin(angle), np.cos(angle)], -1)), ("base_lin_vel", read["base_lin_vel"]),
@@ -322,24 +322,22 @@ class ProbeEnv(EnvBase):
             ("planar_vel", read["planar_vel"]), ("foot_contact", read["foot_contact"]),
             ("privileged", self.sim.privileged), ("elapsed", self.elapsed[:, None]),
             ("box_pose", read["box_pose"].reshape(b, -1)), ("box_size", self.sim.box_size.reshape(b, -1)),
-        )
-        # One float32 conversion and one tensor for all float keys; the keys are views into it.
+        ]
+        floats += [(("reward_terms", k), terms[k][:, None]) for k in self._term_names]
+        if reward is not None:
+            floats.append(("reward", reward[:, None]))
         flat = torch.from_numpy(np.concatenate([a for _, a in floats], axis=1).astype(np.float32))
-        parts = dict(zip((k for k, _ in floats), flat.split([a.shape[1] for _, a in floats], dim=1)))
+        parts, start = {}, 0
+        for key, a in floats:
+            parts[key] = flat[:, start:start + a.shape[1]]
+            start += a.shape[1]
         flags = torch.from_numpy(np.concatenate([self.sim.present, self.sim.static, touched, success[:, None],
-                                                 blown[:, None]], axis=1))
-        present, static, touched_t, success_t, blown_t = flags.split([s, s, s, 1, 1], dim=1)
-        obstacles = TensorDict({
-            "present": present, "static": static, "pose": parts.pop("box_pose").view(b, s, 3),
-            "size": parts.pop("box_size").view(b, s, 2), "touched": touched_t,
-        }, batch_size=self.batch_size)
-        parts.update(success=success_t, physics_blowup=blown_t, obstacles=obstacles)
-        return TensorDict(parts, batch_size=self.batch_size)
-
-    def _terms_td(self, terms: dict) -> TensorDict:
-        return TensorDict({k: torch.from_numpy(v.astype(np.float32)).unsqueeze(-1) for k, v in terms.items()},
-                          batch_size=self.batch_size)
-
-    def _done(self, terminated, truncated) -> dict:
-        tb = lambda a: torch.from_numpy(np.ascontiguousarray(a[:, None], dtype=bool))  # noqa: E731
-        return {"done": tb(terminated | truncated), "terminated": tb(terminated), "truncated": tb(truncated)}
+                                                 blown[:, None], (terminated | truncated)[:, None],
+                                                 terminated[:, None], truncated[:, None]], axis=1))
+        present, static, touched_t, *single = flags.split([s, s, s, 1, 1, 1, 1, 1], dim=1)
+        source = {k: v for k, v in parts.items() if not isinstance(k, tuple) and k not in ("box_pose", "box_size")}
+        source.update(zip(("success", "physics_blowup", "done", "terminated", "truncated"), single))
+        source["obstacles"] = {"present": present, "static": static, "pose": parts["box_pose"].view(b, s, 3),
+                               "size": parts["box_size"].view(b, s, 2), "touched": touched_t}
+        source["reward_terms"] = {k: parts["reward_terms", k] for k in self._term_names}
+        return TensorDict(source, batch_size=self.batch_size)

@@ -71,8 +71,9 @@ class NavigationEnv(EnvBase):
         self.decimation = decimation
         self.dt = base.base_env.dt * decimation
         b = self.batch_size[0]
-        self._inner: TensorDictBase | None = None
-        self._prev_command = torch.zeros(b, 3)
+        # What carries over from one step to the next, in a plain object: rebinding an EnvBase
+        # attribute goes through nn.Module's and EnvBase's __setattr__ at every step.
+        self._carry = _Carry(prev_command=torch.zeros(b, 3))
         base_obs = base.observation_spec
         obs = Composite(
             nav_obs=Unbounded(shape=(b, NAV_OBS_DIM)),
@@ -90,7 +91,6 @@ class NavigationEnv(EnvBase):
         self.done_spec = base.output_spec["full_done_spec"].clone()
         # The fused path (see _fused_history): None, or the history length of π_loc's CatFrames.
         self._fused = self._fused_history(base, loc_policy)
-        self._hist: torch.Tensor | None = None  # (B, N · 39) π_loc's history, as CatFrames' buffer holds it
         self._act_in = TensorDict(batch_size=self.batch_size)  # the (action, command) ProbeEnv._step reads
 
     @staticmethod
@@ -136,27 +136,28 @@ class NavigationEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(-1)
-            inner = self._inner.clone(False) if self._inner is not None else TensorDict(batch_size=self.batch_size)
+            c = self._carry
+            inner = c.inner.clone(False) if c.inner is not None else TensorDict(batch_size=self.batch_size)
             inner.set("_reset", mask.unsqueeze(-1))
             out = self.base.reset(inner)
         else:
             mask = torch.ones(self.batch_size[0], dtype=torch.bool)
             out = self.base.reset()
-        self._prev_command = torch.where(mask[:, None], torch.zeros(3), self._prev_command)
-        self._inner = out.exclude("_reset")
+        c = self._carry
+        c.prev_command = torch.where(mask[:, None], torch.zeros(3), c.prev_command)
+        c.inner = out.exclude("_reset")
         if self._fused is not None:
             # CatFrames restarted the scenes that reset; the others' history is the fused path's
             # (CatFrames' own buffer did not see their last steps).
-            hist = self._inner.get("loc_history")
-            self._hist = hist.clone() if self._hist is None or mask.all() else \
-                torch.where(mask[:, None], hist, self._hist)
-            self._inner.set("loc_history", self._hist.clone())
-        return self._output(self._inner, low=None)
+            hist = c.inner.get("loc_history")
+            c.hist = hist.clone() if c.hist is None or mask.all() else torch.where(mask[:, None], hist, c.hist)
+            c.inner.set("loc_history", c.hist.clone())
+        return self._output(c.inner, low=None)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         command = tensordict["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
-        inner = self._inner
+        inner = self._carry.inner
         steps, reward = [], None
         ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
         with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -182,8 +183,8 @@ class NavigationEnv(EnvBase):
                 ended = ended | first_end
                 steps.append(nxt)
                 inner = nxt
-        self._inner = inner
-        self._prev_command = command
+        self._carry.inner = inner
+        self._carry.prev_command = command
         low = [[s.get(k) for s in steps] for k in LOW_LEVEL_KEYS]
         out = self._output(inner, low)
         out.set("reward", reward)
@@ -207,9 +208,10 @@ class NavigationEnv(EnvBase):
         # LocoInputs' proprioception and CatFrames' shift, on the same tensors as the transforms.
         proprio = torch.cat([nxt.get("gravity"), nxt.get("joint_pos") - _Q0, 0.05 * nxt.get("joint_vel"),
                              nxt.get("prev_action")], -1)
-        self._hist = torch.cat([self._hist[:, PROPRIO_DIM:], proprio], -1)
+        c = self._carry
+        c.hist = torch.cat([c.hist[:, PROPRIO_DIM:], proprio], -1)
         nxt.set("loc_proprio", proprio)
-        nxt.set("loc_history", self._hist)
+        nxt.set("loc_history", c.hist)
         return nxt
 
     def _output(self, inner: TensorDictBase, low: list | None) -> TensorDictBase:
@@ -217,13 +219,23 @@ class NavigationEnv(EnvBase):
         each substep (None at a reset: the reset observation at every substep)."""
         out = inner.select("pose", "planar_vel", "elapsed", "success", "physics_blowup", "obstacles", "reward_terms",
                            "done", "terminated", "truncated", strict=False)
-        out.set("nav_obs", nav_observation(inner["pose"], inner["planar_vel"], self._prev_command))
+        out.set("nav_obs", nav_observation(inner["pose"], inner["planar_vel"], self._carry.prev_command))
         if low is None:
             low = [[inner.get(k)] * self.decimation for k in LOW_LEVEL_KEYS]
         # One tensor stack per key (not a TensorDict stack, which dispatches per leaf).
         out.set("low_level", TensorDict({self._flat(k): torch.stack(v, 1) for k, v in zip(LOW_LEVEL_KEYS, low)},
                                         batch_size=(self.batch_size[0], self.decimation)))
         return out
+
+
+@dataclass
+class _Carry:
+    """NavigationEnv's state between steps: the last 50 Hz output, the previous command (B, 3) and,
+    on the fused path, π_loc's history (B, N · 39) as CatFrames' buffer would hold it."""
+
+    prev_command: torch.Tensor
+    inner: TensorDictBase | None = None
+    hist: torch.Tensor | None = None
 
 
 def _where(cond, a: TensorDictBase, b: TensorDictBase) -> TensorDictBase:
