@@ -327,17 +327,17 @@ class ProbeEnv(EnvBase):
         if reward is not None:
             floats.append(("reward", reward[:, None]))
         flat = torch.from_numpy(np.concatenate([a for _, a in floats], axis=1).astype(np.float32))
-        parts, start = {}, 0
-        for key, a in floats:
-            parts[key] = flat[:, start:start + a.shape[1]]
-            start += a.shape[1]
+        parts = dict(zip((k for k, _ in floats), flat.split([a.shape[1] for _, a in floats], dim=1)))
         flags = torch.from_numpy(np.concatenate([self.sim.present, self.sim.static, touched, success[:, None],
                                                  blown[:, None], (terminated | truncated)[:, None],
                                                  terminated[:, None], truncated[:, None]], axis=1))
         present, static, touched_t, *single = flags.split([s, s, s, 1, 1, 1, 1, 1], dim=1)
         source = {k: v for k, v in parts.items() if not isinstance(k, tuple) and k not in ("box_pose", "box_size")}
         source.update(zip(("success", "physics_blowup", "done", "terminated", "truncated"), single))
-        source["obstacles"] = {"present": present, "static": static, "pose": parts["box_pose"].view(b, s, 3),
-                               "size": parts["box_size"].view(b, s, 2), "touched": touched_t}
-        source["reward_terms"] = {k: parts["reward_terms", k] for k in self._term_names}
+        # Nested TensorDicts built explicitly: from nested dicts the constructor is slower.
+        source["obstacles"] = TensorDict({"present": present, "static": static, "pose": parts["box_pose"].view(b, s, 3),
+                                          "size": parts["box_size"].view(b, s, 2), "touched": touched_t},
+                                         batch_size=self.batch_size)
+        source["reward_terms"] = TensorDict({k: parts["reward_terms", k] for k in self._term_names},
+                                            batch_size=self.batch_size)
         return TensorDict(source, batch_size=self.batch_size)
