@@ -53,9 +53,7 @@ _DOWN = np.array([0.0, 0.0, -1.0])
 
 def projected_gravity(q: np.ndarray) -> np.ndarray:
     """Unit gravity direction in the body frame, (..., 3); (0, 0, -1) when upright."""
-    g = np.zeros(q.shape[:-1] + (3,))
-    g[..., 2] = -1.0
-    return rotate_world_to_body(q, g)
+    return rotate_world_to_body(q, np.broadcast_to(_DOWN, q.shape[:-1] + (3,)))
 
 
 @dataclass

@@ -245,7 +245,7 @@ class ProbeEnv(EnvBase):
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         # The per-scene arrays are updated in place: EnvBase is an nn.Module, and rebinding an
-        # attribute goes through two __setattr__ layers, which at B = 1 cost as much as the rewards.
+        # attribute would go through two __setattr__ layers at every control step.
         action = tensordict.get("action").detach().cpu().numpy()
         if not self._is_loco and "command" in tensordict.keys():
             self.command[:] = np.clip(tensordict.get("command").detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
