@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from .config import ORMConfig
-from .normalization import normalize_targets, wrap_angle
+from .normalization import normalize_targets
 from .streaming import StepwiseModule
 
 __all__ = ["BoxSmoother", "SmoothedStream", "smooth_boxes", "smoothing_factor"]
@@ -41,13 +42,48 @@ def smoothing_factor(half_life: float) -> float:
     return 1.0 if half_life == 0 else 1.0 - 0.5 ** (1.0 / half_life)
 
 
-def _filter_step(state: torch.Tensor, box: torch.Tensor, restart: torch.Tensor, gain: float) -> torch.Tensor:
-    """One step of the filter: state, box (..., N, 5); restart (..., N) bool → the new state."""
-    delta = box - state
-    delta = torch.cat([delta[..., :2], wrap_angle(delta[..., 2:3]), delta[..., 3:]], -1)
-    new = state + gain * delta
-    new = torch.cat([new[..., :2], wrap_angle(new[..., 2:3]), new[..., 3:]], -1)
-    return torch.where(restart[..., None], box, new)
+def _wrap(theta: np.ndarray) -> np.ndarray:
+    """:func:`~probe.orm.normalization.wrap_angle` on a numpy array, to the same bits."""
+    pi = theta.dtype.type(math.pi)
+    return pi - np.remainder(pi - theta, theta.dtype.type(2.0 * math.pi))
+
+
+def _run_filter(state: np.ndarray, seen: np.ndarray, fresh: np.ndarray, boxes: np.ndarray, logit: np.ndarray,
+                gain: float) -> np.ndarray:
+    """The filter over ``T`` steps of ``B`` streams; the one implementation of the update and the restarts.
+
+    Args:
+        state: (B, N, 5), the filtered box before the first step (updated in place), of ``boxes``' dtype.
+        seen: (B, N) bool, whether the slot's contact logit was > 0 before (updated in place).
+        fresh: (B,) bool, whether the first step is an episode's first (restart every slot).
+        boxes: (B, T, N, 5) float; logit: (B, T, N).
+    Returns:
+        (B, T, N, 5), the filtered boxes.
+
+    The restarts are known before the loop (a slot restarts where its logit first turns positive),
+    so the loop over T holds only the update, in numpy: on arrays of a few dozen numbers each
+    torch op's dispatch costs more than its arithmetic (about 9x slower for a 1000-step episode).
+    """
+    on = logit > 0
+    seen_before = np.logical_or.accumulate(on, axis=1)
+    seen_before[:, 1:] = seen_before[:, :-1].copy()
+    seen_before[:, 0] = False
+    seen_before |= seen[:, None]
+    restart = on & ~seen_before
+    restart[:, 0] |= fresh[:, None]
+    gain = boxes.dtype.type(gain)
+    out = np.empty_like(boxes)
+    s = state
+    for t in range(boxes.shape[1]):
+        delta = boxes[:, t] - s
+        delta[..., 2] = _wrap(delta[..., 2])
+        s = s + gain * delta
+        s[..., 2] = _wrap(s[..., 2])
+        s = np.where(restart[:, t, :, None], boxes[:, t], s)
+        out[:, t] = s
+    state[...] = s
+    seen |= on.any(axis=1)
+    return out
 
 
 def smooth_boxes(boxes: torch.Tensor, contact_logit: torch.Tensor, half_life: float) -> torch.Tensor:
@@ -58,59 +94,64 @@ def smooth_boxes(boxes: torch.Tensor, contact_logit: torch.Tensor, half_life: fl
         contact_logit: (..., T, N) the ORM's contact logits (a slot restarts where it first turns > 0).
         half_life: in steps (25 Hz for the ORM); 0 returns ``boxes`` unchanged.
     Returns:
-        (..., T, N, 5), same dtype; step 0 is the ORM's own answer.
+        (..., T, N, 5), same dtype and device; step 0 is the ORM's own answer.
     """
     if boxes.shape[-1] != 5 or boxes.shape[:-1] != contact_logit.shape or boxes.dim() < 3:
         raise ValueError(f"boxes must be (..., T, N, 5) and contact_logit (..., T, N), got {tuple(boxes.shape)} "
                          f"and {tuple(contact_logit.shape)}")
     if smoothing_factor(half_life) == 1.0:
         return boxes
-    # The stepwise filter over the flattened leading dims: one implementation of the restarts.
     T, N = boxes.shape[-3:-1]
-    flat, logit = boxes.reshape(-1, T, N, 5), contact_logit.reshape(-1, T, N)
-    smoother = BoxSmoother(flat.shape[0], N, half_life)
-    out = torch.stack([smoother.step(flat[:, t], logit[:, t]) for t in range(T)], 1)
-    return out.reshape(boxes.shape)
+    smoother = BoxSmoother(boxes.reshape(-1, T, N, 5).shape[0], N, half_life)
+    return smoother.run(boxes.reshape(-1, T, N, 5), contact_logit.reshape(-1, T, N)).reshape(boxes.shape)
 
 
 class BoxSmoother:
-    """:func:`smooth_boxes` one step at a time, for ``batch_size`` streams of ``n_slots`` slots.
+    """:func:`smooth_boxes` one step (or one stretch of steps) at a time, for ``batch_size`` streams
+    of ``n_slots`` slots.
 
-    ``step(boxes (B, N, 5), contact_logit (B, N)) → (B, N, 5)``; ``reset(mask)`` starts new
+    ``step(boxes (B, N, 5), contact_logit (B, N)) → (B, N, 5)``; ``run(boxes (B, T, N, 5),
+    contact_logit (B, T, N)) → (B, T, N, 5)`` continues over T steps; ``reset(mask)`` starts new
     episodes in all streams (None) or where ``mask`` (B,) is True: their next step is the ORM's own.
+    The state is kept on the CPU in the inputs' dtype; outputs follow the inputs' device.
     """
 
     def __init__(self, batch_size: int, n_slots: int, half_life: float) -> None:
         self.gain = smoothing_factor(half_life)
         self.batch_size, self.n_slots = int(batch_size), int(n_slots)
-        self.state = torch.zeros(self.batch_size, self.n_slots, 5)
-        self.seen = torch.zeros(self.batch_size, self.n_slots, dtype=torch.bool)  # contact logit was > 0
-        self.fresh = torch.ones(self.batch_size, dtype=torch.bool)  # next step is an episode's first
+        self.state = np.zeros((self.batch_size, self.n_slots, 5), np.float32)
+        self.seen = np.zeros((self.batch_size, self.n_slots), bool)  # contact logit was > 0
+        self.fresh = np.ones(self.batch_size, bool)  # next step is an episode's first
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         if mask is None:
-            self.fresh.fill_(True)
-            self.seen.fill_(False)
+            self.fresh[:] = True
+            self.seen[:] = False
             return
-        mask = mask.reshape(-1).to(device=self.fresh.device, dtype=torch.bool)
+        mask = np.asarray(torch.as_tensor(mask).reshape(-1).bool().cpu())
         if mask.shape[0] != self.batch_size:
             raise ValueError(f"reset mask must have {self.batch_size} entries (one per stream), got shape {tuple(mask.shape)}")
         self.fresh |= mask
         self.seen &= ~mask[:, None]
 
+    def run(self, boxes: torch.Tensor, contact_logit: torch.Tensor) -> torch.Tensor:
+        B, N = self.batch_size, self.n_slots
+        if boxes.dim() != 4 or boxes.shape[0] != B or boxes.shape[2:] != (N, 5) or contact_logit.shape != boxes.shape[:-1]:
+            raise ValueError(f"boxes must be ({B}, T, {N}, 5) and contact_logit ({B}, T, {N}), got "
+                             f"{tuple(boxes.shape)} and {tuple(contact_logit.shape)}")
+        x = boxes.detach().cpu().numpy()
+        if self.state.dtype != x.dtype:  # follow the stream's dtype
+            self.state = self.state.astype(x.dtype)
+        out = _run_filter(self.state, self.seen, self.fresh, x, contact_logit.detach().cpu().numpy(), self.gain)
+        if boxes.shape[1]:
+            self.fresh[:] = False
+        return torch.from_numpy(out).to(boxes.device)
+
     def step(self, boxes: torch.Tensor, contact_logit: torch.Tensor) -> torch.Tensor:
         if boxes.shape != (self.batch_size, self.n_slots, 5) or contact_logit.shape != boxes.shape[:-1]:
             raise ValueError(f"boxes must be ({self.batch_size}, {self.n_slots}, 5) and contact_logit "
                              f"({self.batch_size}, {self.n_slots}), got {tuple(boxes.shape)} and {tuple(contact_logit.shape)}")
-        if self.state.device != boxes.device or self.state.dtype != boxes.dtype:  # follow the stream's device
-            self.state = self.state.to(boxes)
-            self.seen, self.fresh = self.seen.to(boxes.device), self.fresh.to(boxes.device)
-        on = contact_logit > 0
-        restart = (on & ~self.seen) | self.fresh[:, None]
-        self.state = _filter_step(self.state, boxes, restart, self.gain)
-        self.seen |= on
-        self.fresh.fill_(False)
-        return self.state
+        return self.run(boxes[:, None], contact_logit[:, None])[:, 0]
 
 
 class SmoothedStream(StepwiseModule):
@@ -156,7 +197,7 @@ class SmoothedStream(StepwiseModule):
         out = self.stream.prefill(*channels)
         contact, static, pose, size = out[:4]
         box = torch.cat([pose, size], -1)
-        box = torch.stack([self.smoother.step(box[:, t], contact[:, t]) for t in range(box.shape[1])], 1)
+        box = self.smoother.run(box, contact)
         pose, size = box[..., :3], box[..., 3:]
         pose_n, size_n = normalize_targets(pose, size, self.config)
         return (contact, static, pose, size, pose_n, size_n, *out[6:])

@@ -73,6 +73,24 @@ def test_box_smoother_steps_as_smooth_boxes_and_resets_per_stream():
         smoother.reset(torch.ones(3, dtype=torch.bool))
 
 
+def test_box_smoother_run_continues_across_stretches_to_the_same_bits():
+    # A stream's prefill runs the filter over a stretch, its steps go on from there: the split
+    # must not matter. Slot 0 turns on at step 3 (a restart inside the first stretch), slot 1 at
+    # step 5 (inside the second), and float32 stays float32.
+    g = torch.Generator().manual_seed(3)
+    boxes = torch.randn(1, 8, 2, 5, generator=g)
+    logit = -torch.ones(1, 8, 2)
+    logit[0, 3:, 0] = 1.0
+    logit[0, 5:, 1] = 1.0
+    whole = smooth_boxes(boxes, logit, half_life=1.0)
+    smoother = BoxSmoother(batch_size=1, n_slots=2, half_life=1.0)
+    parts = torch.cat([smoother.run(boxes[:, :4], logit[:, :4]), smoother.run(boxes[:, 4:], logit[:, 4:])], 1)
+    assert parts.dtype == torch.float32 and torch.equal(parts, whole)
+    assert torch.equal(whole[0, 3, 0], boxes[0, 3, 0]) and torch.equal(whole[0, 5, 1], boxes[0, 5, 1])
+    # x at step 4 of slot 0: half the way from the restart's answer to step 4's.
+    assert whole[0, 4, 0, 0].item() == pytest.approx(0.5 * (boxes[0, 3, 0, 0] + boxes[0, 4, 0, 0]).item(), abs=1e-6)
+
+
 def test_smooth_boxes_rejects_mismatched_shapes():
     with pytest.raises(ValueError, match=r"boxes must be \(\.\.\., T, N, 5\)"):
         smooth_boxes(torch.zeros(4, 2, 5), torch.zeros(4, 3), 1.0)
