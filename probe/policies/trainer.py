@@ -44,7 +44,7 @@ def _set_env_rng_state(probe_env, state: dict) -> None:
 def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Module, cfg: PPOConfig, num_envs: int,
               output_dir: str, kind: str, arch_config: dict, manifest: dict, resume: bool, checkpoint_every: int,
               extra_loss: Callable | None = None, batch_log: Callable | None = None, desc: str = "train",
-              device: torch.device | str = "cpu") -> dict:
+              device: torch.device | str = "cpu", before_batch: Callable[[int], None] | None = None) -> dict:
     """Trains ``actor``/``critic`` with PPO on ``env``; returns the final counters.
 
     Args:
@@ -57,6 +57,8 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
         batch_log: ``batch -> {name: float}`` logged every 5 iterations.
         device: where ``networks`` (moved there), the loss, the optimiser and the collected batches
             live (:func:`probe.devices.resolve_device`); the env stays where it is.
+        before_batch: ``frames -> None``, called with the frames trained so far before each batch is
+            collected (after a resume, with the checkpoint's): a curriculum on the env.
     """
     device = torch.device(device)
     os.makedirs(output_dir, exist_ok=True)
@@ -75,6 +77,8 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
         print(f"resumed from {ckpt_path} at iteration {iteration} ({frames} frames)")
     elif resume:
         print(f"resume=true but {ckpt_path} does not exist: starting from scratch")
+    if before_batch is not None:  # before the collector resets the env for its first batch
+        before_batch(frames)
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, average_gae=False)
     loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                           critic_coeff=cfg.critic_coeff, loss_critic_type="l2", normalize_advantage=True)
@@ -138,6 +142,8 @@ def train_ppo(*, env, probe_env, collect_policy, actor, critic, networks: nn.Mod
         t_prev = time.time()
         if iteration % checkpoint_every == 0:
             checkpoint()
+        if before_batch is not None:
+            before_batch(frames)
     checkpoint()
     collector.shutdown()
     bar.close()
