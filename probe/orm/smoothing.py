@@ -64,11 +64,12 @@ def _run_filter(state: np.ndarray, seen: np.ndarray, fresh: np.ndarray, boxes: n
     so the loop over T holds only the update, in numpy: on arrays of a few dozen numbers each
     torch op's dispatch costs more than its arithmetic (about 9x slower for a 1000-step episode).
     """
+    if boxes.shape[1] == 0:
+        return boxes.copy()
     on = logit > 0
-    seen_before = np.logical_or.accumulate(on, axis=1)
-    seen_before[:, 1:] = seen_before[:, :-1].copy()
-    seen_before[:, 0] = False
-    seen_before |= seen[:, None]
+    seen_before = np.empty_like(on)  # on at some earlier step, of this stretch or before it
+    seen_before[:, 0] = seen
+    seen_before[:, 1:] = np.logical_or.accumulate(on, axis=1)[:, :-1] | seen[:, None]
     restart = on & ~seen_before
     restart[:, 0] |= fresh[:, None]
     gain = boxes.dtype.type(gain)
@@ -102,8 +103,9 @@ def smooth_boxes(boxes: torch.Tensor, contact_logit: torch.Tensor, half_life: fl
     if smoothing_factor(half_life) == 1.0:
         return boxes
     T, N = boxes.shape[-3:-1]
-    smoother = BoxSmoother(boxes.reshape(-1, T, N, 5).shape[0], N, half_life)
-    return smoother.run(boxes.reshape(-1, T, N, 5), contact_logit.reshape(-1, T, N)).reshape(boxes.shape)
+    flat = boxes.reshape(-1, T, N, 5)
+    smoother = BoxSmoother(flat.shape[0], N, half_life)
+    return smoother.run(flat, contact_logit.reshape(-1, T, N)).reshape(boxes.shape)
 
 
 class BoxSmoother:
