@@ -1,6 +1,9 @@
-# probe run train_navigation --config train_navigation_cpu_3   # one stage: 90 min, as nav1
+# probe run train_navigation --config train_navigation_cpu_3   # one run: 90 min, as nav1
 # π_nav policy 3 of 3 (paper §IV-B: different seeds and reward combinations): stronger distance and
 # side-limit penalties and a heading term.
+# The mix of the shipped nav3's two runs, in one: every difficulty alike, then Hard twice as often.
+# nav1's mix from the start (Medium x2, Hard x3) left nav3 below the shipped one at every difficulty
+# (docs/results.md, π_nav).
 output_dir: outputs/train_navigation_cpu_3
 seed: 3
 policy_id: nav3
@@ -9,10 +12,11 @@ env:
   task: navigation
   num_envs: 64
   nthread: 1  # two policies train side by side, one core each
-  # nav1's schedule: Medium twice and Hard three times as often as Easy (train_navigation_cpu_1).
-  difficulty: [easy, medium, medium, hard, hard, hard]
+  difficulty: [easy, medium, hard]
   time_limit: 60.0
   reward_scales: {goal: 10.0, timeout: -1.0, distance: -0.06, time: -0.01, side_limits: -0.1, heading: -0.05}
+difficulty_schedule:
+  - {from_frames: 2400000, difficulty: [easy, medium, hard, hard]}
 ppo:
   steps_per_env: 32
   total_frames: 20000000  # not reached: the wall-time budget ends the run
