@@ -571,9 +571,12 @@ def _run_sharded(cfg: BenchmarkConfig, difficulty: str, orms: Mapping[str, str],
     wall = time.perf_counter() - t_start
     nav_steps = sum(p.timing[difficulty]["nav_steps"] for p in parts)
     envs = sum(p.timing[difficulty]["num_envs"] for p in parts)
+    env_steps = sum(p.timing[difficulty]["env_steps"] for p in parts)
+    # Each worker steps its own batch: ms per env step of one worker is its wall time over its own
+    # env steps, so the merged figure counts each worker's steps at its own batch size.
     result.timing[difficulty] = {**parts[0].timing[difficulty], "wall_s": wall, "scenes": int(cfg.n),
                                  "s_per_scene": wall / cfg.n, "num_envs": envs, "workers": n_w, "nav_steps": nav_steps,
-                                 "ms_per_env_step": 1e3 * wall * n_w / max(1, nav_steps * envs)}
+                                 "env_steps": env_steps, "ms_per_env_step": 1e3 * wall * n_w / max(1, env_steps)}
     if log is not None:
         log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, {n_w} workers x "
             f"B={envs // n_w})")
@@ -656,7 +659,7 @@ def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor]
     wall = time.perf_counter() - t_start
     precision = {k: (stats.precision.get(k) if cfg.orm_online else "fp32, whole episodes") for k in reconstructors}
     result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
-                                 "num_envs": B, "nav_steps": stats.nav_steps,
+                                 "num_envs": B, "nav_steps": stats.nav_steps, "env_steps": stats.nav_steps * B,
                                  "ms_per_env_step": 1e3 * wall / max(1, stats.nav_steps * B),
                                  "orm_precision": precision}
     if log is not None and n_w == 1:

@@ -211,7 +211,12 @@ def test_workers_split_the_scenes_and_merge_them_in_scene_order(tmp_path):
                           workers=2, time_limit=1.0, keep_episodes=5, seed=11)
     res = evaluate(cfg, episode_dir=tmp_path / "episodes", log=None)
     assert [s["scene"] for s in res.scenes] == [0, 1, 2, 3, 4]
-    assert res.timing["easy"]["workers"] == 2 and res.timing["easy"]["num_envs"] == 4
+    timing = res.timing["easy"]
+    assert timing["workers"] == 2 and timing["num_envs"] == 4
+    # Each worker steps B = 2 envs (scenes 0, 2, 4 and 1, 3): an env step is a batch step times 2,
+    # and ms per env step is each worker's wall time over its own env steps.
+    assert timing["env_steps"] == 2 * timing["nav_steps"]
+    assert timing["ms_per_env_step"] == pytest.approx(1e3 * timing["wall_s"] * 2 / timing["env_steps"])
     for name in res.estimators:
         scenes = [r["scene"] for r in res.records[name]]
         assert scenes == sorted(scenes)
