@@ -2,8 +2,9 @@
 # π_nav policy 2 of 3 (paper §IV-B: different seeds and reward combinations): lighter distance and
 # side-limit penalties than nav3, no heading term.
 # The mix of the shipped nav2's two runs, in one: every difficulty alike, then Hard twice as often.
-# nav1's mix from the start (Medium x2, Hard x3) left nav2 below the shipped one at every difficulty
-# (docs/results.md, π_nav).
+# Neither this nor nav1's mix (Medium x2, Hard x3) from the start has yet matched the shipped nav2
+# at every difficulty in one run (docs/results.md, π_nav); the shipped nav2 is its two stages at
+# commit 90f1eab.
 output_dir: outputs/train_navigation_cpu_2
 seed: 2
 policy_id: nav2

@@ -2,8 +2,9 @@
 # π_nav policy 3 of 3 (paper §IV-B: different seeds and reward combinations): stronger distance and
 # side-limit penalties and a heading term.
 # The mix of the shipped nav3's two runs, in one: every difficulty alike, then Hard twice as often.
-# nav1's mix from the start (Medium x2, Hard x3) left nav3 below the shipped one at every difficulty
-# (docs/results.md, π_nav).
+# Neither this nor nav1's mix (Medium x2, Hard x3) from the start has yet matched the shipped nav3
+# at every difficulty in one run (docs/results.md, π_nav); the shipped nav3 is its two stages at
+# commit 90f1eab.
 output_dir: outputs/train_navigation_cpu_3
 seed: 3
 policy_id: nav3
