@@ -658,9 +658,10 @@ def _run_difficulty(cfg, difficulty, reconstructors: Mapping[str, Reconstructor]
             pool.shutdown(wait=True, cancel_futures=True)
     wall = time.perf_counter() - t_start
     precision = {k: (stats.precision.get(k) if cfg.orm_online else "fp32, whole episodes") for k in reconstructors}
+    env_steps = stats.nav_steps * B
     result.timing[difficulty] = {"wall_s": wall, "scenes": int(cfg.n), "s_per_scene": wall / cfg.n,
-                                 "num_envs": B, "nav_steps": stats.nav_steps, "env_steps": stats.nav_steps * B,
-                                 "ms_per_env_step": 1e3 * wall / max(1, stats.nav_steps * B),
+                                 "num_envs": B, "nav_steps": stats.nav_steps, "env_steps": env_steps,
+                                 "ms_per_env_step": 1e3 * wall / max(1, env_steps),
                                  "orm_precision": precision}
     if log is not None and n_w == 1:
         log(f"{difficulty}: {cfg.n} scenes in {wall:.1f} s ({wall / cfg.n:.3f} s/scene, B={B})")
