@@ -7,6 +7,7 @@ and the sensors live in ``qpos``, ``qvel`` and ``sensordata``.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import mujoco
@@ -42,10 +43,14 @@ def rotate_world_to_body(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _cross(a, b):
-    # np.cross's axis handling costs more than the arithmetic for small batches.
+    # np.cross's axis handling, and np.stack's, cost more than the arithmetic for small batches.
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
 
 
 _DOWN = np.array([0.0, 0.0, -1.0])
@@ -196,6 +201,7 @@ class SceneLayout:
         joint_vel (12), joint_torque (12), foot_contact (4), box_pose (S, 3), box_height (S,),
         robot_box_force (S, 3), box_box_force (S, S, 3) (zeros on the diagonal).
         """
+        b = qpos.shape[0]
         quat = qpos[:, self.root_qpos[3:7]]
         pos = qpos[:, self.root_qpos[:3]]
         # Free-joint qvel: linear velocity in the world frame, angular velocity in the body frame.
@@ -203,30 +209,36 @@ class SceneLayout:
         ang_b = qvel[:, self.root_qvel[3:6]]
         # The velocity and gravity rotated into the trunk frame in one call (the same arithmetic
         # per element as two: this runs at every control step).
-        down = np.broadcast_to(_DOWN, lin_w.shape)
-        lin_b, gz = np.moveaxis(rotate_world_to_body(quat[:, None], np.stack([lin_w, down], 1)), 1, 0)
-        yaw = quat_to_yaw(quat)
+        world = np.empty((b, 2, 3))
+        world[:, 0] = lin_w
+        world[:, 1] = _DOWN
+        body = rotate_world_to_body(quat[:, None], world)
+        lin_b, gz = body[:, 0], body[:, 1]
         # World yaw rate: z component of the body angular velocity rotated to the world.
         yaw_rate = -(gz * ang_b).sum(-1)
+        pose = np.empty((b, 3))
+        pose[:, :2] = pos[:, :2]
+        pose[:, 2] = quat_to_yaw(quat)
+        planar_vel = np.empty((b, 3))
+        planar_vel[:, :2] = lin_w[:, :2]
+        planar_vel[:, 2] = yaw_rate
         out = {
             "base_pos": pos,
             "base_quat": quat,
             "base_lin_vel": lin_b,
             "base_ang_vel": ang_b,
             "gravity": gz,
-            "pose": np.stack([pos[:, 0], pos[:, 1], yaw], -1),
-            "planar_vel": np.stack([lin_w[:, 0], lin_w[:, 1], yaw_rate], -1),
+            "pose": pose,
+            "planar_vel": planar_vel,
             "joint_pos": qpos[:, self.joint_qpos],
             "joint_vel": qvel[:, self.joint_qvel],
             "joint_torque": sensordata[:, self.torque_sensor],
             "foot_contact": (sensordata[:, self.foot_sensor] > 0).astype(np.float64),
         }
-        b = qpos.shape[0]
         box_pose = np.zeros((b, self.n_slots, 3))
         box_h = np.zeros((b, self.n_slots))
-        movable = ~self.box_static
-        if movable.any():
-            addr = self.box_qpos[movable]  # (m, 7)
+        movable, addr, pairs, pair_addr = self._read_index
+        if addr.shape[0]:
             box_pose[:, movable, :2] = qpos[:, addr[:, :2]]
             box_pose[:, movable, 2] = quat_to_yaw(qpos[:, addr[:, 3:7]])
             box_h[:, movable] = qpos[:, addr[:, 2]]
@@ -234,7 +246,14 @@ class SceneLayout:
         out["box_height"] = box_h
         out["robot_box_force"] = sensordata[:, self.robot_box_force]
         bb = np.zeros((b, self.n_slots, self.n_slots, 3))
-        off = self.box_box_force[..., 0] >= 0
-        bb[:, off] = sensordata[:, self.box_box_force[off]]
+        bb[:, pairs] = sensordata[:, pair_addr]
         out["box_box_force"] = bb
         return out
+
+    @functools.cached_property
+    def _read_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What :meth:`read` indexes with, computed once: the movable slots (S,) bool, their qpos
+        addresses (m, 7), the box pairs with a force sensor (S, S) bool and its addresses (p, 3)."""
+        movable = ~self.box_static
+        pairs = self.box_box_force[..., 0] >= 0
+        return movable, self.box_qpos[movable], pairs, self.box_box_force[pairs]

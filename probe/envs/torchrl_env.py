@@ -37,6 +37,9 @@ action ``action``         (12,)  joint targets q* = q_default + scale · a (hip 
 """
 from __future__ import annotations
 
+import functools
+from typing import Sequence
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -238,17 +241,27 @@ class ProbeEnv(EnvBase):
         self._reset_bookkeeping(mask)
         read = self.sim.read()
         zeros = np.zeros(self.num_envs, bool)
-        return self._observation(read, np.zeros_like(self.tracker.ever), zeros, zeros,
-                                 terms={k: np.zeros(self.num_envs) for k in self._term_names},
-                                 terminated=zeros, truncated=zeros)
+        packed = self._pack(read, np.zeros_like(self.tracker.ever), zeros, zeros,
+                            terms={k: np.zeros(self.num_envs) for k in self._term_names},
+                            terminated=zeros, truncated=zeros, reward=np.zeros(self.num_envs))
+        return self.output_tensordict(*packed, with_reward=False)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        command = tensordict.get("command") if not self._is_loco and "command" in tensordict.keys() else None
+        return self.output_tensordict(*self.step_packed(tensordict.get("action"), command))
+
+    def step_packed(self, action: torch.Tensor, command: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One control step of every scene from ``action`` (B, 12) and, for navigation, the
+        ``command`` (B, 3); returns the step's output packed as :meth:`output_tensordict` reads it:
+        ``floats`` (B, F) float32 and ``flags`` (B, G) bool, a key's columns given by
+        ``float_columns`` / ``flag_columns``. The hierarchy's fused path reads the columns it needs
+        and builds one TensorDict per navigation step instead of one per control step."""
         # The per-scene arrays are updated in place: EnvBase is an nn.Module, and rebinding an
         # attribute would go through two __setattr__ layers at every control step.
-        action = tensordict.get("action").detach().cpu().numpy()
-        if not self._is_loco and "command" in tensordict.keys():
-            self.command[:] = np.clip(tensordict.get("command").detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
+        action = action.detach().cpu().numpy()
+        if command is not None:
+            self.command[:] = np.clip(command.detach().cpu().numpy().astype(np.float64), -0.4, 0.4)
         self.prev_action[:] = self.action
         self.action[:] = action
         self.prev_joint_vel[:] = self.sim.qvel[:, self.sim.layout.joint_qvel]
@@ -275,8 +288,8 @@ class ProbeEnv(EnvBase):
         reward, terms = compute_rewards(self.task.reward_terms, self.task.reward_scales, inputs)
         if self._is_loco:
             self._resample_commands()
-        return self._observation(read, touched, reached, blown, reward=reward, terms=terms,
-                                 terminated=reached | fallen, truncated=timed_out | blown)
+        return self._pack(read, touched, reached, blown, reward=reward, terms=terms,
+                          terminated=reached | fallen, truncated=timed_out | blown)
 
     def _status(self, read):
         fallen = fell(read)
@@ -308,36 +321,69 @@ class ProbeEnv(EnvBase):
             self.command[i] = self.task.sample_command(self.random_states[i])
 
     # ------------------------------------------------------------------ output
-    def _observation(self, read, touched, success, blown, *, terms, terminated, truncated,
-                     reward=None) -> TensorDict:
-        """The output of a reset (``reward`` None) or a step: one float32 conversion for every float
-        key and one bool tensor for every flag, the keys being views into them, and one TensorDict."""
-        b, s = self.num_envs, self.n_slots
+    def _pack(self, read, touched, success, blown, *, terms, terminated, truncated, reward) -> tuple[torch.Tensor, torch.Tensor]:
+        """The output as one float32 tensor (B, F), every float key converted at once, and one bool
+        tensor (B, G) of the flags; the columns are ``float_columns`` and ``flag_columns``."""
         angle = 2 * np.pi * (self.phase[:, None] + TROT_OFFSETS)
+        b = self.num_envs
         floats = [
-            ("gravity", read["gravity"]), ("joint_pos", read["joint_pos"]), ("joint_vel", read["joint_vel"]),
-            ("joint_torque", read["joint_torque"]), ("prev_action", self.action), ("command", self.command),
-            ("clock", np.concatenate([np.sin(angle), np.cos(angle)], -1)), ("base_lin_vel", read["base_lin_vel"]),
-            ("base_ang_vel", read["base_ang_vel"]), ("base_height", read["base_pos"][:, 2:3]), ("pose", read["pose"]),
-            ("planar_vel", read["planar_vel"]), ("foot_contact", read["foot_contact"]),
-            ("privileged", self.sim.privileged), ("elapsed", self.elapsed[:, None]),
-            ("box_pose", read["box_pose"].reshape(b, -1)), ("box_size", self.sim.box_size.reshape(b, -1)),
+            read["gravity"], read["joint_pos"], read["joint_vel"], read["joint_torque"], self.action, self.command,
+            np.concatenate([np.sin(angle), np.cos(angle)], -1), read["base_lin_vel"], read["base_ang_vel"],
+            read["base_pos"][:, 2:3], read["pose"], read["planar_vel"], read["foot_contact"], self.sim.privileged,
+            self.elapsed[:, None], read["box_pose"].reshape(b, -1), self.sim.box_size.reshape(b, -1),
+            *(terms[k][:, None] for k in self._term_names), reward[:, None],
         ]
-        floats += [(("reward_terms", k), terms[k][:, None]) for k in self._term_names]
-        if reward is not None:
-            floats.append(("reward", reward[:, None]))
-        flat = torch.from_numpy(np.concatenate([a for _, a in floats], axis=1).astype(np.float32))
-        parts = dict(zip((k for k, _ in floats), flat.split([a.shape[1] for _, a in floats], dim=1)))
+        flat = torch.from_numpy(np.concatenate(floats, axis=1).astype(np.float32))
         flags = torch.from_numpy(np.concatenate([self.sim.present, self.sim.static, touched, success[:, None],
                                                  blown[:, None], (terminated | truncated)[:, None],
                                                  terminated[:, None], truncated[:, None]], axis=1))
-        present, static, touched_t, *single = flags.split([s, s, s, 1, 1, 1, 1, 1], dim=1)
-        source = {k: v for k, v in parts.items() if not isinstance(k, tuple) and k not in ("box_pose", "box_size")}
-        source.update(zip(("success", "physics_blowup", "done", "terminated", "truncated"), single))
+        return flat, flags
+
+    @functools.cached_property
+    def _columns(self) -> tuple[dict, dict]:
+        """(float_columns, flag_columns): each key's slice of :meth:`_pack`'s tensors, in its order."""
+        s = self.n_slots
+        widths = [("gravity", 3), ("joint_pos", 12), ("joint_vel", 12), ("joint_torque", 12), ("prev_action", 12),
+                  ("command", 3), ("clock", 8), ("base_lin_vel", 3), ("base_ang_vel", 3), ("base_height", 1),
+                  ("pose", 3), ("planar_vel", 3), ("foot_contact", 4), ("privileged", PRIVILEGED_DIM), ("elapsed", 1),
+                  (("obstacles", "pose"), 3 * s), (("obstacles", "size"), 2 * s),
+                  *((("reward_terms", k), 1) for k in self._term_names), ("reward", 1)]
+        flags = [(("obstacles", "present"), s), (("obstacles", "static"), s), (("obstacles", "touched"), s),
+                 ("success", 1), ("physics_blowup", 1), ("done", 1), ("terminated", 1), ("truncated", 1)]
+        return tuple({k: slice(e - w, e) for (k, w), e in zip(cols, np.cumsum([w for _, w in cols]).tolist())}
+                     for cols in (widths, flags))
+
+    @functools.cached_property
+    def _root_keys(self) -> frozenset:
+        return frozenset(k if isinstance(k, str) else k[0] for cols in self._columns for k in cols)
+
+    @property
+    def float_columns(self) -> dict:
+        """Key -> column slice of the float tensor :meth:`step_packed` returns."""
+        return self._columns[0]
+
+    @property
+    def flag_columns(self) -> dict:
+        """Key -> column slice of the bool tensor :meth:`step_packed` returns."""
+        return self._columns[1]
+
+    def output_tensordict(self, flat: torch.Tensor, flags: torch.Tensor, *, with_reward: bool = True,
+                          keys: Sequence | None = None) -> TensorDict:
+        """The env's output TensorDict from :meth:`step_packed`'s tensors (..., F) and (..., G), any
+        leading shape; every key a view into them. ``keys``: only these root keys (default all)."""
+        b, s = flat.shape[:-1], self.n_slots
+        fcol, gcol = self._columns
+        want = set(self._root_keys if keys is None else keys) - (set() if with_reward else {"reward"})
+        source = {k: flat[..., c] for k, c in fcol.items() if k in want}
+        source.update((k, flags[..., c]) for k, c in gcol.items() if k in want)
         # Nested TensorDicts built explicitly: from nested dicts the constructor is slower.
-        source["obstacles"] = TensorDict({"present": present, "static": static, "pose": parts["box_pose"].view(b, s, 3),
-                                          "size": parts["box_size"].view(b, s, 2), "touched": touched_t},
-                                         batch_size=self.batch_size)
-        source["reward_terms"] = TensorDict({k: parts["reward_terms", k] for k in self._term_names},
-                                            batch_size=self.batch_size)
-        return TensorDict(source, batch_size=self.batch_size)
+        if "obstacles" in want:
+            source["obstacles"] = TensorDict(
+                {"present": flags[..., gcol["obstacles", "present"]], "static": flags[..., gcol["obstacles", "static"]],
+                 "pose": flat[..., fcol["obstacles", "pose"]].view(*b, s, 3),
+                 "size": flat[..., fcol["obstacles", "size"]].view(*b, s, 2),
+                 "touched": flags[..., gcol["obstacles", "touched"]]}, batch_size=b)
+        if "reward_terms" in want:
+            source["reward_terms"] = TensorDict({k: flat[..., fcol["reward_terms", k]] for k in self._term_names},
+                                                batch_size=b)
+        return TensorDict(source, batch_size=b)

@@ -15,9 +15,10 @@ transforms → :class:`NavigationEnv` → π_nav's transforms, and the navigator
 """
 from __future__ import annotations
 
+import gc
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence, Union
+from typing import TYPE_CHECKING, Callable, NamedTuple, Sequence, Union
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -151,40 +152,48 @@ class NavigationEnv(EnvBase):
             # (CatFrames' own buffer did not see their last steps).
             hist = c.inner.get("loc_history")
             c.hist = hist.clone() if c.hist is None or mask.all() else torch.where(mask[:, None], hist, c.hist)
-            c.inner.set("loc_history", c.hist.clone())
+            proprio, clock = c.inner.get("loc_proprio"), c.inner.get("clock")
+            if c.loc is not None and not bool(mask.all()):
+                # A partial reset's output holds the reset scenes only (TorchRL fills the others from
+                # the input, which the fused path does not keep): theirs are the carry's.
+                proprio = torch.where(mask[:, None], proprio, c.loc.proprio)
+                clock = torch.where(mask[:, None], clock, c.loc.clock)
+            c.loc = _LocInputs(proprio, clock, c.hist.clone())
+            c.inner.set("loc_history", c.loc.history)
         return self._output(c.inner, low=None)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         command = tensordict["command"].clamp(-COMMAND_LIMIT, COMMAND_LIMIT)
+        self._carry.prev_command = command  # nav_obs holds the command this step executes
+        with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            return self._fused_step(command) if self._fused is not None else self._generic_step(command)
+
+    def _generic_step(self, command: torch.Tensor) -> TensorDictBase:
+        """``decimation`` steps of ``base`` with ``loc_policy``, through TorchRL's step machinery."""
         inner = self._carry.inner
         steps, reward = [], None
         ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
-        with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            for _ in range(self.decimation):
-                if self._fused is not None:
-                    nxt = self._fused_substep(inner, command)
-                else:
-                    inner.set("command", command)
-                    if "loc_proprio" in inner.keys():
-                        # loc_transforms built π_loc's observation with the command the env last received;
-                        # π_loc must see the one it is about to track.
-                        inner.set("loc_obs", loc_observation(inner["loc_proprio"], command, inner["clock"]))
-                    inner = self.loc_policy(inner)
-                    nxt = self.base.step(inner)["next"]
-                r = nxt["reward"]
-                # Steps after an episode ended inside this navigation step do not count.
-                r = torch.where(ended, torch.zeros_like(r), r)
-                reward = r if reward is None else reward + r
-                first_end = nxt["done"] & ~ended
-                if steps and bool(ended.any()):
-                    # Keep the ending step's observation for envs that ended at an earlier substep.
-                    nxt = _where(ended, steps[-1], nxt)
-                ended = ended | first_end
-                steps.append(nxt)
-                inner = nxt
+        for _ in range(self.decimation):
+            inner.set("command", command)
+            if "loc_proprio" in inner.keys():
+                # loc_transforms built π_loc's observation with the command the env last received;
+                # π_loc must see the one it is about to track.
+                inner.set("loc_obs", loc_observation(inner["loc_proprio"], command, inner["clock"]))
+            inner = self.loc_policy(inner)
+            nxt = self.base.step(inner)["next"]
+            r = nxt["reward"]
+            # Steps after an episode ended inside this navigation step do not count.
+            r = torch.where(ended, torch.zeros_like(r), r)
+            reward = r if reward is None else reward + r
+            first_end = nxt["done"] & ~ended
+            if steps and bool(ended.any()):
+                # Keep the ending step's observation for envs that ended at an earlier substep.
+                nxt = _where(ended, steps[-1], nxt)
+            ended = ended | first_end
+            steps.append(nxt)
+            inner = nxt
         self._carry.inner = inner
-        self._carry.prev_command = command
         low = [[s.get(k) for s in steps] for k in LOW_LEVEL_KEYS]
         out = self._output(inner, low)
         out.set("reward", reward)
@@ -193,26 +202,70 @@ class NavigationEnv(EnvBase):
         out.set("truncated", inner["truncated"])
         return out
 
-    def _fused_substep(self, inner: TensorDictBase, command: torch.Tensor) -> TensorDictBase:
-        """One 50 Hz step from ``inner`` (the last output, with ``loc_proprio`` and ``loc_history``):
-        π_loc on the command it is about to track, then ``ProbeEnv._step``; returns what
-        ``base.step(...)["next"]`` returns, less ``loc_obs`` and ``critic_obs`` (unused here)."""
+    def _fused_step(self, command: torch.Tensor) -> TensorDictBase:
+        """:meth:`_generic_step`'s result, computed from ``ProbeEnv.step_packed``'s tensors: π_loc
+        on tensors, the two transforms' outputs computed here (the same tensor operations, so the
+        same bits), and one TensorDict per navigation step, every key a view into the substeps'
+        stacked tensors."""
+        pe = self.base.base_env
+        fcol, gcol = pe.float_columns, pe.flag_columns
+        c = self._carry
+        flats, flagss, reward = [], [], None
+        ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
+        for _ in range(self.decimation):
+            flat, flags = self._fused_substep(command)
+            r = flat[:, fcol["reward"]]
+            # Steps after an episode ended inside this navigation step do not count.
+            r = torch.where(ended, torch.zeros_like(r), r)
+            reward = r if reward is None else reward + r
+            first_end = flags[:, gcol["done"]] & ~ended
+            if flats and bool(ended.any()):
+                # Keep the ending step's observation for envs that ended at an earlier substep
+                # (π_loc's inputs too, as the generic path keeps them; the running history goes on).
+                flat, flags = torch.where(ended, flats[-1], flat), torch.where(ended, flagss[-1], flags)
+                c.loc = _LocInputs(*(torch.where(ended, a, b) for a, b in zip(prev_loc, c.loc)))
+            ended = ended | first_end
+            flats.append(flat)
+            flagss.append(flags)
+            prev_loc = c.loc
+        c.inner = None  # the fused path carries c.loc and c.hist; a partial reset needs only its mask
+        b, d, s = self.batch_size[0], self.decimation, pe.n_slots
+        stacked, stacked_flags = torch.stack(flats, 1), torch.stack(flagss, 1)  # (B, D, F), (B, D, G)
+        low = {}
+        for key in LOW_LEVEL_KEYS:
+            src, cols = (stacked, fcol) if key in fcol else (stacked_flags, gcol)
+            v = src[..., cols[key]]
+            if key in (("obstacles", "pose"), ("obstacles", "size")):
+                v = v.view(b, d, s, -1)
+            low[self._flat(key)] = v
+        out = pe.output_tensordict(flat, flags, keys=self._OUTPUT_KEYS, with_reward=False)
+        out.set("nav_obs", nav_observation(out.get("pose"), out.get("planar_vel"), c.prev_command))
+        out.set("low_level", TensorDict(low, batch_size=(b, d)))
+        out.set("reward", reward)
+        out.set("done", ended)
+        return out
+
+    # The 25 Hz output's keys from the last 50 Hz step (done: the navigation step's, set apart).
+    _OUTPUT_KEYS = ("pose", "planar_vel", "elapsed", "success", "physics_blowup", "obstacles", "reward_terms",
+                    "terminated", "truncated")
+
+    def _fused_substep(self, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One 50 Hz step: π_loc on the command it is about to track, then ``ProbeEnv.step_packed``;
+        updates π_loc's inputs in the carry (LocoInputs' proprioception and CatFrames' shift, on the
+        same tensors as the transforms) and returns the packed output."""
         from probe.policies.locomotion import _Q0, PROPRIO_DIM
 
-        clock = inner.get("clock")
-        obs = loc_observation(inner.get("loc_proprio"), command, clock)
-        action = self.loc_policy.act(inner.get("loc_history"), obs, clock, command)
-        self._act_in.set("action", action)
-        self._act_in.set("command", command)
-        nxt = self.base.base_env._step(self._act_in)
-        # LocoInputs' proprioception and CatFrames' shift, on the same tensors as the transforms.
-        proprio = torch.cat([nxt.get("gravity"), nxt.get("joint_pos") - _Q0, 0.05 * nxt.get("joint_vel"),
-                             nxt.get("prev_action")], -1)
         c = self._carry
+        obs = loc_observation(c.loc.proprio, command, c.loc.clock)
+        action = self.loc_policy.act(c.loc.history, obs, c.loc.clock, command)
+        pe = self.base.base_env
+        flat, flags = pe.step_packed(action, command)
+        col = pe.float_columns
+        proprio = torch.cat([flat[:, col["gravity"]], flat[:, col["joint_pos"]] - _Q0,
+                             0.05 * flat[:, col["joint_vel"]], flat[:, col["prev_action"]]], -1)
         c.hist = torch.cat([c.hist[:, PROPRIO_DIM:], proprio], -1)
-        nxt.set("loc_proprio", proprio)
-        nxt.set("loc_history", c.hist)
-        return nxt
+        c.loc = _LocInputs(proprio, flat[:, col["clock"]], c.hist)
+        return flat, flags
 
     def _output(self, inner: TensorDictBase, low: list | None) -> TensorDictBase:
         """The 25 Hz output from the last 50 Hz one; ``low``: per key of LOW_LEVEL_KEYS, its value at
@@ -228,14 +281,25 @@ class NavigationEnv(EnvBase):
         return out
 
 
+class _LocInputs(NamedTuple):
+    """π_loc's inputs after a 50 Hz step, on the fused path: ``loc_proprio`` (B, 39), ``clock`` (B, 8)
+    and ``loc_history`` (B, N · 39)."""
+
+    proprio: torch.Tensor
+    clock: torch.Tensor
+    history: torch.Tensor
+
+
 @dataclass
 class _Carry:
-    """NavigationEnv's state between steps: the last 50 Hz output, the previous command (B, 3) and,
-    on the fused path, π_loc's history (B, N · 39) as CatFrames' buffer would hold it."""
+    """NavigationEnv's state between steps: the previous command (B, 3); on the generic path the
+    last 50 Hz output (``inner``); on the fused path π_loc's running history (B, N · 39), as
+    CatFrames' buffer would hold it, and π_loc's next inputs."""
 
     prev_command: torch.Tensor
     inner: TensorDictBase | None = None
     hist: torch.Tensor | None = None
+    loc: _LocInputs | None = None
 
 
 def _where(cond, a: TensorDictBase, b: TensorDictBase) -> TensorDictBase:
@@ -309,6 +373,26 @@ def build_hierarchy(env_cfg: "EnvConfig", seed: int, *, loc_checkpoint: str | No
             arguments combine π_nav with the scripted trot or checkpoints with ``nav_policy``.
         probe.checkpoint.CheckpointError: a missing or mismatched checkpoint, or a sighted oracle π_nav.
     """
+    _freeze_imports()
+    return _assemble(env_cfg, seed, loc_checkpoint, nav_checkpoints, nav_policy, scripted_speed)
+
+
+def _freeze_imports() -> None:
+    """Moves what is alive now (after importing the stack's modules: ~415 K objects, nearly all of
+    them imports) out of the cyclic garbage collector's scans: a full collection over them took
+    ~190 ms, a stall every few hundred navigation steps. Garbage is collected first, so nothing
+    dead is frozen; the stack built after this call stays collectable."""
+    import probe.envs.factory  # noqa: F401 - dm_control and MuJoCo, the bulk of the objects
+    import probe.policies.controller  # noqa: F401
+    import probe.policies.gait  # noqa: F401
+    import probe.policies.locomotion  # noqa: F401
+    import probe.policies.navigation  # noqa: F401
+
+    gc.collect()
+    gc.freeze()
+
+
+def _assemble(env_cfg, seed, loc_checkpoint, nav_checkpoints, nav_policy, scripted_speed) -> Hierarchy:
     from probe.envs.factory import build_env
     from probe.policies.controller import ForwardCommand, RoundRobinNavigator
 

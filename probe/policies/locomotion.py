@@ -33,6 +33,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOpe
 from probe.envs.go1 import DEFAULT_JOINT_POS
 from probe.envs.tasks import PRIVILEGED_DIM
 from probe.policies.gait import TrotParams, trot_offsets
+from probe.policies.inference import FrozenMLP
 
 __all__ = ["LocoPolicyConfig", "LocoInputs", "loc_observation", "loc_transforms", "LocoPolicy", "DeployedLoco",
            "PROPRIO_DIM", "OBS_DIM", "CRITIC_DIM"]
@@ -125,15 +126,18 @@ class DeployedLoco(TensorDictModuleBase):
     then the actor's mean, as one module. :meth:`act` is the same computation on tensors, which
     :class:`~probe.policies.hierarchy.NavigationEnv` calls without building a TensorDict per step."""
 
-    def __init__(self, adaptation_net: nn.Module, mean_net: nn.Module):
+    def __init__(self, adaptation_net: nn.Module, mean_net: "_ResidualMean"):
         super().__init__()
         self.adaptation_net, self.mean_net = adaptation_net, mean_net
         self.in_keys = ["loc_history", "loc_obs", "clock", "command"]
         self.out_keys = ["z_phys", "action"]
+        self._adaptation, self._mlp = FrozenMLP(adaptation_net), FrozenMLP(mean_net.mlp)
 
     def act(self, history: torch.Tensor, obs: torch.Tensor, clock: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
-        """action (B, 12) from loc_history (B, 30 · 39), loc_obs (B, 50), clock (B, 8), command (B, 3)."""
-        return self.mean_net(obs, self.adaptation_net(history), clock, command)
+        """action (B, 12) from loc_history (B, 30 · 39), loc_obs (B, 50), clock (B, 8), command (B, 3):
+        ``forward``'s ops on the same tensors, without a module call per layer."""
+        z = self._adaptation(history)
+        return trot_offsets(clock, command, self.mean_net.trot) + self._mlp(torch.cat([obs, z], -1))
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         z = self.adaptation_net(td.get("loc_history"))

@@ -29,6 +29,7 @@ from torchrl.envs import Compose, Transform
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
 from probe.policies.hierarchy import COMMAND_LIMIT, NAV_OBS_DIM
+from probe.policies.inference import FrozenMLP
 
 __all__ = ["NavPolicyConfig", "StridedHistory", "NavCriticInputs", "nav_transforms", "NavPolicy", "DeployedNav",
            "load_navigation_policy"]
@@ -197,6 +198,7 @@ class DeployedNav(TensorDictModuleBase):
     def __init__(self, policy: NavPolicy):
         super().__init__()
         self.actor, self.actor_net = policy.actor, policy.actor_net
+        self._mean = FrozenMLP(policy.actor_net)
         self.in_keys, self.out_keys = [policy.actor_key], ["command"]
         prob = [m for m in policy.actor.modules() if isinstance(m, ProbabilisticTensorDictModule)][0]
         self._default = prob.default_interaction_type
@@ -206,7 +208,7 @@ class DeployedNav(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if (interaction_type() or self._default) is not InteractionType.DETERMINISTIC:
             return self.actor(td)
-        m = self.actor_net(td.get(self.in_keys[0]))  # the Normal's mean: AddStateIndependentNormalScale passes it on
+        m = self._mean(td.get(self.in_keys[0]))  # the Normal's mean: AddStateIndependentNormalScale passes it on
         for t in self._transforms:
             m = t(m)
         td.set("command", m)

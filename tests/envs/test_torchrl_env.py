@@ -135,3 +135,26 @@ def test_locomotion_commands_are_sampled_in_range():
     env = make_env("locomotion", num_envs=8, seed=3)
     cmd = env.reset()["command"]
     assert (cmd.abs() <= 0.4).all() and cmd.abs().sum() > 0
+
+
+def test_packed_step_is_the_step_output_and_its_columns_tile_it():
+    env_a = make_env("navigation", num_envs=2, difficulty="hard", seed=3)
+    env_b = make_env("navigation", num_envs=2, difficulty="hard", seed=3)
+    start = env_a.reset()
+    env_b.reset()
+    action, command = torch.full((2, 12), 0.1), torch.tensor([[0.3, 0.0, 0.1], [0.2, 0.1, 0.0]])
+    td = env_a.step(start.update({"action": action, "command": command}))["next"]
+    flat, flags = env_b.step_packed(action, command)
+    assert flat.dtype == torch.float32 and flags.dtype == torch.bool
+    out = env_b.output_tensordict(flat, flags)
+    assert set(out.keys(True, True)) == set(td.keys(True, True))
+    for key in td.keys(True, True):
+        assert torch.equal(out[key], td[key]), key
+    # The columns cover each tensor once, in order: 3 slots of pose (3) and size (2), 6 reward terms.
+    for cols, width in ((env_b.float_columns, flat.shape[1]), (env_b.flag_columns, flags.shape[1])):
+        edges = [(c.start, c.stop) for c in cols.values()]
+        assert edges[0][0] == 0 and edges[-1][1] == width
+        assert all(a[1] == b[0] for a, b in zip(edges, edges[1:]))
+    assert env_b.float_columns["obstacles", "pose"].stop - env_b.float_columns["obstacles", "pose"].start == 9
+    sub = env_b.output_tensordict(flat, flags, keys=("pose", "obstacles"), with_reward=False)
+    assert set(sub.keys()) == {"pose", "obstacles"}

@@ -228,3 +228,15 @@ def test_fused_hierarchy_step_equals_the_composed_one_bit_for_bit(tmp_path):
     td = a[-1].select("nav_history").clone()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         assert torch.equal(nav.deployed(td.clone())["command"], nav.actor(td.clone())["command"])
+
+
+def test_build_hierarchy_freezes_the_imports_and_leaves_the_stacks_collectable():
+    import gc
+
+    cfg = _env_cfg(num_envs=1, difficulty=["easy"])
+    build_hierarchy(cfg, 0, loc_checkpoint=None)
+    frozen = gc.get_freeze_count()
+    assert frozen > 100_000  # the imports: dm_control, MuJoCo, torch, TorchRL
+    h = build_hierarchy(cfg, 0, loc_checkpoint=None)
+    assert gc.get_freeze_count() == frozen  # the first stack was garbage: collected, not frozen
+    del h
