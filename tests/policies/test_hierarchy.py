@@ -234,9 +234,9 @@ def test_build_hierarchy_freezes_the_imports_and_leaves_the_stacks_collectable()
     import gc
 
     cfg = _env_cfg(num_envs=1, difficulty=["easy"])
-    build_hierarchy(cfg, 0, loc_checkpoint=None)
+    for _ in range(2):  # the first build may leave caches alive, which the second freezes
+        build_hierarchy(cfg, 0, loc_checkpoint=None)
     frozen = gc.get_freeze_count()
     assert frozen > 100_000  # the imports: dm_control, MuJoCo, torch, TorchRL
-    h = build_hierarchy(cfg, 0, loc_checkpoint=None)
-    assert gc.get_freeze_count() == frozen  # the first stack was garbage: collected, not frozen
-    del h
+    build_hierarchy(cfg, 0, loc_checkpoint=None)
+    assert gc.get_freeze_count() == frozen  # the previous stack was garbage: collected, not frozen
