@@ -92,7 +92,6 @@ class NavigationEnv(EnvBase):
         self.done_spec = base.output_spec["full_done_spec"].clone()
         # The fused path (see _fused_history): None, or the history length of π_loc's CatFrames.
         self._fused = self._fused_history(base, loc_policy)
-        self._act_in = TensorDict(batch_size=self.batch_size)  # the (action, command) ProbeEnv._step reads
 
     @staticmethod
     def _fused_history(base, loc_policy) -> int | None:

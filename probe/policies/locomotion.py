@@ -118,7 +118,12 @@ class _ResidualMean(nn.Module):
 
     def forward(self, obs, z_phys, clock, command):
         # The student is trained by regression only: PPO's gradient must not reach it.
-        return trot_offsets(clock, command, self.trot) + self.mlp(torch.cat([obs, z_phys.detach()], -1))
+        return self.combine(obs, z_phys.detach(), clock, command, self.mlp)
+
+    def combine(self, obs, z_phys, clock, command, mlp) -> torch.Tensor:
+        """trot(clock, command) + mlp([obs, z_phys]): ``mlp`` is ``self.mlp`` or a
+        :class:`~probe.policies.inference.FrozenMLP` of it (the deployed π_loc)."""
+        return trot_offsets(clock, command, self.trot) + mlp(torch.cat([obs, z_phys], -1))
 
 
 class DeployedLoco(TensorDictModuleBase):
@@ -136,13 +141,16 @@ class DeployedLoco(TensorDictModuleBase):
     def act(self, history: torch.Tensor, obs: torch.Tensor, clock: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
         """action (B, 12) from loc_history (B, 30 · 39), loc_obs (B, 50), clock (B, 8), command (B, 3):
         ``forward``'s ops on the same tensors, without a module call per layer."""
+        return self._z_and_action(history, obs, clock, command)[1]
+
+    def _z_and_action(self, history, obs, clock, command) -> tuple[torch.Tensor, torch.Tensor]:
         z = self._adaptation(history)
-        return trot_offsets(clock, command, self.mean_net.trot) + self._mlp(torch.cat([obs, z], -1))
+        return z, self.mean_net.combine(obs, z, clock, command, self._mlp)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        z = self.adaptation_net(td.get("loc_history"))
+        z, action = self._z_and_action(td.get("loc_history"), td.get("loc_obs"), td.get("clock"), td.get("command"))
         td.set("z_phys", z)
-        td.set("action", self.mean_net(td.get("loc_obs"), z, td.get("clock"), td.get("command")))
+        td.set("action", action)
         return td
 
 
