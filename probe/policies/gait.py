@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -35,7 +36,7 @@ class TrotParams:
 
 
 # Legs FR, FL, RR, RL: +1 for right legs, -1 for left legs.
-_SIDE = torch.tensor([1.0, -1.0, 1.0, -1.0])
+_SIDE = np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32)
 
 
 def trot_offsets(clock: torch.Tensor, command: torch.Tensor, p: TrotParams = TrotParams()) -> torch.Tensor:
@@ -47,16 +48,28 @@ def trot_offsets(clock: torch.Tensor, command: torch.Tensor, p: TrotParams = Tro
 
     Returns:
         (..., 12) action (joint offset / action scale), legs FR, FL, RR, RL × (hip, thigh, calf).
+
+    No gradient flows through it (it has no parameters and reads no learnt tensor). On the CPU the
+    same elementwise float ops run in numpy: torch dispatches each of its ~20 ops on a few numbers
+    for ~4 µs, which made the offsets a third of π_loc's step at B = 1; the results are the same bits.
     """
+    if clock.device.type == "cpu":
+        c = clock.detach().numpy()
+        return torch.from_numpy(_offsets(c, command.detach().numpy(), p, _SIDE.astype(c.dtype, copy=False), np))
+    return _offsets(clock, command, p, torch.from_numpy(_SIDE).to(clock), torch)
+
+
+def _offsets(clock, command, p: TrotParams, side, xp):
+    """:func:`trot_offsets` on numpy arrays (``xp = numpy``) or tensors (``xp = torch``)."""
     sin, cos = clock[..., :4], clock[..., 4:]
-    side = _SIDE.to(clock)
     vx, vy, wz = command[..., 0:1], command[..., 1:2], command[..., 2:3]
     amp = p.stride_x * vx - p.stride_yaw * wz * side + p.base_stride
     thigh = -amp * cos
-    knee = -p.lift * torch.clamp(-sin, min=0.0)
+    # max(-sin, 0) as torch.clamp computes it, signed zeros included (numpy's maximum returns +0 for -0).
+    knee = -p.lift * (xp.clip(-sin, 0.0, None) if xp is torch else xp.where(sin > 0, 0.0, -sin))
     hip = p.stride_y * vy * cos
-    q = torch.stack([hip / p.hip_scale, thigh, knee], dim=-1)  # (..., 4, 3)
-    return q.flatten(-2) / p.action_scale
+    q = xp.stack([hip / p.hip_scale, thigh, knee], -1)  # (..., 4, 3)
+    return q.reshape(*q.shape[:-2], 12) / p.action_scale
 
 
 class _Trot(nn.Module):

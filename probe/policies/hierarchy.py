@@ -330,7 +330,8 @@ class Hierarchy:
 
     Attributes:
         env: the 25 Hz env whose step takes ``command`` (B, 3): :class:`NavigationEnv`, under
-            π_nav's transforms (``nav_history``, ``nav_critic_obs``) when a π_nav is used.
+            π_nav's transforms when a π_nav is used: ``nav_history``, and ``nav_critic_obs`` for a
+            ``nav_policy`` (a critic in training, the sighted oracle).
         probe_env: the batched physics env underneath (``queue_episode``, ``sim``, ``task``, ``n_slots``).
         navigator: writes ``command``: one π_nav (its :class:`~probe.policies.navigation.DeployedNav`),
             several round robin by ``td["policy_index"]``
@@ -431,6 +432,8 @@ def _assemble(env_cfg, seed, loc_checkpoint, nav_checkpoints, nav_policy, script
     nav_env = NavigationEnv(base, loc.deployed)
     if not navs:
         return Hierarchy(env=nav_env, probe_env=probe_env, navigator=None, dt=nav_env.dt, loc=loc)
-    env = TransformedEnv(nav_env, nav_transforms(navs[0].config))
+    # Deployed blind π_nav (checkpoints) read the history only: the boxes' ground truth in
+    # nav_critic_obs is for a critic in training or the sighted oracle, both passed as nav_policy.
+    env = TransformedEnv(nav_env, nav_transforms(navs[0].config, critic_inputs=nav_policy is not None))
     navigator = navs[0].deployed if len(navs) == 1 else RoundRobinNavigator([n.deployed for n in navs])
     return Hierarchy(env=env, probe_env=probe_env, navigator=navigator, dt=nav_env.dt, loc=loc, navs=navs)

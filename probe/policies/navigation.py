@@ -129,8 +129,11 @@ class NavCriticInputs(Transform):
         return spec
 
 
-def nav_transforms(cfg: NavPolicyConfig) -> Compose:
-    return Compose(StridedHistory(length=cfg.history_steps, stride=cfg.stride), NavCriticInputs())
+def nav_transforms(cfg: NavPolicyConfig, critic_inputs: bool = True) -> Compose:
+    """π_nav's env-side inputs: ``nav_history``, and ``nav_critic_obs`` where a critic or the sighted
+    oracle reads it (training, the reference row); blind deployed actors read the history only."""
+    history = StridedHistory(length=cfg.history_steps, stride=cfg.stride)
+    return Compose(history, NavCriticInputs()) if critic_inputs else Compose(history)
 
 
 class NavPolicy(nn.Module):

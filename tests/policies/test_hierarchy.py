@@ -139,6 +139,7 @@ def test_build_hierarchy_round_robin_over_checkpoints(tmp_path):
     assert isinstance(h.navigator, RoundRobinNavigator) and len(h.navs) == 2
     td = h.env.reset()
     assert td["nav_history"].shape == (2, 600)
+    assert "nav_critic_obs" not in td.keys()  # blind deployed π_nav: no ground truth computed
     td.set("policy_index", torch.tensor([0, 1]))
     assert h.navigator(td)["command"].shape == (2, 3)
     one = build_hierarchy(_env_cfg(), 0, loc_checkpoint=loc, nav_checkpoints=paths[:1])
