@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, ExplorationType, TransformedEnv, set_exploration_type
 
-from probe.policies.locomotion import loc_observation
+from probe.policies.locomotion import _Q0, PROPRIO_DIM, loc_observation
 
 if TYPE_CHECKING:
     from probe.envs.factory import EnvConfig
@@ -252,8 +252,6 @@ class NavigationEnv(EnvBase):
         """One 50 Hz step: π_loc on the command it is about to track, then ``ProbeEnv.step_packed``;
         updates π_loc's inputs in the carry (LocoInputs' proprioception and CatFrames' shift, on the
         same tensors as the transforms) and returns the packed output."""
-        from probe.policies.locomotion import _Q0, PROPRIO_DIM
-
         c = self._carry
         obs = loc_observation(c.loc.proprio, command, c.loc.clock)
         action = self.loc_policy.act(c.loc.history, obs, c.loc.clock, command)
