@@ -54,6 +54,9 @@ def nav_observation(pose: torch.Tensor, planar_vel: torch.Tensor, prev_command: 
 class NavigationEnv(EnvBase):
     """25 Hz navigation over a frozen low-level policy.
 
+    A navigation step's ``reward`` and ``reward_terms/<name>`` are sums over its ``decimation``
+    50 Hz steps, up to the one where the episode ends; the other keys are the last such step's.
+
     Args:
         base: the 50 Hz env, a ``TransformedEnv`` of a navigation :class:`~probe.envs.ProbeEnv`
             with π_loc's transforms.
@@ -92,6 +95,11 @@ class NavigationEnv(EnvBase):
         self.done_spec = base.output_spec["full_done_spec"].clone()
         # The fused path (see _fused_history): None, or the history length of π_loc's CatFrames.
         self._fused = self._fused_history(base, loc_policy)
+        if self._fused is not None:
+            # ProbeEnv packs the reward terms' columns, then the reward's: summed over the substeps.
+            fcol = base.base_env.float_columns
+            first = min(c.start for k, c in fcol.items() if isinstance(k, tuple) and k[0] == "reward_terms")
+            self._reward_columns = slice(first, fcol["reward"].stop)
 
     @staticmethod
     def _fused_history(base, loc_policy) -> int | None:
@@ -171,7 +179,7 @@ class NavigationEnv(EnvBase):
     def _generic_step(self, command: torch.Tensor) -> TensorDictBase:
         """``decimation`` steps of ``base`` with ``loc_policy``, through TorchRL's step machinery."""
         inner = self._carry.inner
-        steps, reward = [], None
+        steps, reward, terms = [], None, None
         ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
         for _ in range(self.decimation):
             inner.set("command", command)
@@ -181,10 +189,11 @@ class NavigationEnv(EnvBase):
                 inner.set("loc_obs", loc_observation(inner["loc_proprio"], command, inner["clock"]))
             inner = self.loc_policy(inner)
             nxt = self.base.step(inner)["next"]
-            r = nxt["reward"]
             # Steps after an episode ended inside this navigation step do not count.
-            r = torch.where(ended, torch.zeros_like(r), r)
+            r = torch.where(ended, 0.0, nxt["reward"])
+            t = nxt["reward_terms"].apply(lambda v: torch.where(ended, 0.0, v))
             reward = r if reward is None else reward + r
+            terms = t if terms is None else terms + t
             first_end = nxt["done"] & ~ended
             if steps and bool(ended.any()):
                 # Keep the ending step's observation for envs that ended at an earlier substep.
@@ -196,6 +205,7 @@ class NavigationEnv(EnvBase):
         low = [[s.get(k) for s in steps] for k in LOW_LEVEL_KEYS]
         out = self._output(inner, low)
         out.set("reward", reward)
+        out.set("reward_terms", terms)
         out.set("done", ended)
         out.set("terminated", inner["terminated"])
         out.set("truncated", inner["truncated"])
@@ -209,14 +219,14 @@ class NavigationEnv(EnvBase):
         pe = self.base.base_env
         fcol, gcol = pe.float_columns, pe.flag_columns
         c = self._carry
-        flats, flagss, reward = [], [], None
+        flats, flagss, rewards = [], [], None
+        rcols = self._reward_columns
         ended = torch.zeros(self.batch_size[0], 1, dtype=torch.bool)
         for _ in range(self.decimation):
             flat, flags = self._fused_substep(command)
-            r = flat[:, fcol["reward"]]
             # Steps after an episode ended inside this navigation step do not count.
-            r = torch.where(ended, torch.zeros_like(r), r)
-            reward = r if reward is None else reward + r
+            r = torch.where(ended, 0.0, flat[:, rcols])
+            rewards = r if rewards is None else rewards + r
             first_end = flags[:, gcol["done"]] & ~ended
             if flats and bool(ended.any()):
                 # Keep the ending step's observation for envs that ended at an earlier substep
@@ -237,16 +247,20 @@ class NavigationEnv(EnvBase):
             if key in (("obstacles", "pose"), ("obstacles", "size")):
                 v = v.view(b, d, s, -1)
             low[self._flat(key)] = v
-        out = pe.output_tensordict(flat, flags, keys=self._OUTPUT_KEYS, with_reward=False)
+        # The step's reward and reward terms: sums over its substeps (the packed row's reward terms
+        # and reward columns, summed together).
+        summed = flat.clone()
+        summed[:, rcols] = rewards
+        out = pe.output_tensordict(summed, flags, keys=self._OUTPUT_KEYS)
         out.set("nav_obs", nav_observation(out.get("pose"), out.get("planar_vel"), c.prev_command))
         out.set("low_level", TensorDict(low, batch_size=(b, d)))
-        out.set("reward", reward)
         out.set("done", ended)
         return out
 
-    # The 25 Hz output's keys from the last 50 Hz step (done: the navigation step's, set apart).
+    # The 25 Hz output's keys from the last 50 Hz step (done: the navigation step's, set apart),
+    # reward and reward terms summed over the substeps.
     _OUTPUT_KEYS = ("pose", "planar_vel", "elapsed", "success", "physics_blowup", "obstacles", "reward_terms",
-                    "terminated", "truncated")
+                    "reward", "terminated", "truncated")
 
     def _fused_substep(self, command: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One 50 Hz step: π_loc on the command it is about to track, then ``ProbeEnv.step_packed``;

@@ -50,6 +50,10 @@ def test_reward_is_the_sum_of_the_low_level_rewards():
     # At the start pose: distance 3.4 m, time: two 0.02 s steps of the authors' per-second scales.
     expected = 2 * 0.02 * (-0.03 * 3.4 - 0.01)
     assert abs(float(out["reward"]) - expected) < 2e-3
+    # Its terms are summed over the same two substeps: they add up to it.
+    assert abs(float(out["reward_terms", "time"]) - 2 * 0.02 * -0.01) < 1e-7
+    assert abs(float(out["reward_terms", "distance"]) - 2 * 0.02 * -0.03 * 3.4) < 2e-3
+    assert abs(sum(float(v) for v in out["reward_terms"].values()) - float(out["reward"])) < 1e-7
 
 
 def test_an_episode_ending_at_the_first_substep_reports_that_substep():
@@ -69,6 +73,9 @@ def test_an_episode_ending_at_the_first_substep_reports_that_substep():
     # terms over one 0.02 s step; the second substep would add another 0.02 s of them.
     expected = -1.0 + 0.02 * (-0.03 * (3.4 - out["pose"][:, :1]) - 0.01)
     assert torch.allclose(out["reward"], expected, atol=1e-5)
+    # So do its terms: one 0.02 s of the time term, and the timeout.
+    assert torch.allclose(out["reward_terms", "time"], torch.full((2, 1), 0.02 * -0.01))
+    assert torch.equal(out["reward_terms", "timeout"], torch.full((2, 1), -1.0))
 
 
 def test_nav_observation_scaling():
