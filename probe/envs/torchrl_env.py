@@ -363,6 +363,14 @@ class ProbeEnv(EnvBase):
         return self._columns[0]
 
     @property
+    def reward_columns(self) -> slice:
+        """The float columns of the reward terms and of the reward, which follows them: one slice,
+        so that a caller summing steps sums both in one op."""
+        fcol = self.float_columns
+        start = fcol["reward_terms", self._term_names[0]].start if self._term_names else fcol["reward"].start
+        return slice(start, fcol["reward"].stop)
+
+    @property
     def flag_columns(self) -> dict:
         """Key -> column slice of the bool tensor :meth:`step_packed` returns."""
         return self._columns[1]

@@ -96,10 +96,7 @@ class NavigationEnv(EnvBase):
         # The fused path (see _fused_history): None, or the history length of π_loc's CatFrames.
         self._fused = self._fused_history(base, loc_policy)
         if self._fused is not None:
-            # ProbeEnv packs the reward terms' columns, then the reward's: summed over the substeps.
-            fcol = base.base_env.float_columns
-            first = min(c.start for k, c in fcol.items() if isinstance(k, tuple) and k[0] == "reward_terms")
-            self._reward_columns = slice(first, fcol["reward"].stop)
+            self._reward_columns = base.base_env.reward_columns  # summed over the substeps
 
     @staticmethod
     def _fused_history(base, loc_policy) -> int | None:

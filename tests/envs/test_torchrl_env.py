@@ -156,5 +156,8 @@ def test_packed_step_is_the_step_output_and_its_columns_tile_it():
         assert edges[0][0] == 0 and edges[-1][1] == width
         assert all(a[1] == b[0] for a, b in zip(edges, edges[1:]))
     assert env_b.float_columns["obstacles", "pose"].stop - env_b.float_columns["obstacles", "pose"].start == 9
+    # The 6 reward terms and the reward close the float row, in one slice.
+    assert env_b.reward_columns == slice(flat.shape[1] - 7, flat.shape[1])
+    assert torch.equal(flat[:, env_b.reward_columns][:, -1:], td["reward"])
     sub = env_b.output_tensordict(flat, flags, keys=("pose", "obstacles"), with_reward=False)
     assert set(sub.keys()) == {"pose", "obstacles"}
